@@ -1,0 +1,38 @@
+# Every target bootstraps .venv itself: on a fresh machine `make demo` or `make test` is the whole set-up.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export OPENBLAS_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+export OMP_NUM_THREADS := 1
+
+.PHONY: demo test lint unit bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check swarm_agents transport sim_server tests
+	$(BIN)/mypy
+	$(BIN)/lint-imports
+
+test: lint
+	$(BIN)/pytest -q
+
+unit: $(STAMP)
+	$(BIN)/pytest -q tests/unit
+
+demo: $(STAMP)
+	$(BIN)/swarm demo
+
+bench: $(STAMP)
+	$(BIN)/swarm bench core
+	$(BIN)/swarm bench admm
+	$(BIN)/swarm bench tree
+
+clean:
+	rm -rf $(VENV) runs .mypy_cache .ruff_cache

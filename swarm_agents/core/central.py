@@ -1,0 +1,77 @@
+"""The central planner: the same rows, tree and QP as the agents, solved for all robots at once.
+
+This is the reference the decentralised agents are graded against (``central-lct``) and the home of the
+baselines of ALGORITHMS.md 8.4 (``mccst``, ``fixed-lct``, ``fixed-graph``, ``nominal``). Pure: it takes
+estimates and radio links, returns commands and diagnostics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import problem
+from .config import ControlConfig, MethodSpec
+from .qp import CentralQp, QpStatus
+from .tree import Edge, TreeStatus, choose_tree, lct
+
+F = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One step's output: commands u (N,2), nominal u_nom (N,2), enforced tree edges, statuses."""
+
+    u: F
+    u_nom: F
+    tree: tuple[Edge, ...]
+    tree_status: TreeStatus
+    tree_fallback: bool
+    qp_status: QpStatus | None
+    n_pair_rows: int
+
+
+class CentralPlanner:
+    """Solves one method's per-step problem for the whole swarm."""
+
+    def __init__(self, cfg: ControlConfig, method: str, groups: Sequence[int]) -> None:
+        self.cfg = cfg
+        self.spec = MethodSpec.for_method(method, cfg)
+        if self.spec.decentralized:
+            raise ValueError("dec-lct is solved by the agents, not the central planner")
+        self.groups = [int(g) for g in groups]
+        self.qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
+        self.tree: tuple[Edge, ...] | None = None
+
+    def select_tree(self, edges: list[Edge], x_hat: F, cov: F, u_nom: F,
+                    live: Sequence[int]) -> tuple[tuple[Edge, ...], TreeStatus, bool]:
+        """The connectivity edges to enforce this step (4.3, 4.4)."""
+        if self.spec.tree != "lct" and self.tree is not None:
+            return self.tree, "ok", False
+        if self.spec.tree == "fixed-graph":
+            self.tree = tuple(edges)
+            return self.tree, "ok", False
+        weights = problem.edge_weights(self.cfg, self.spec, edges, x_hat, cov, u_nom)
+        result = lct(list(live), weights, self.groups)
+        chosen, fell_back = choose_tree(result, self.tree)
+        self.tree = chosen
+        return chosen, result.status, fell_back
+
+    def plan(self, x_hat: F, cov: F, targets: F, links: Iterable[Edge] | None,
+             live: Sequence[int] | None = None) -> Plan:
+        """Commands for every robot from estimates x_hat (N,2), cov (N,2,2), targets (N,2)."""
+        n = x_hat.shape[0]
+        u_nom = problem.nominal_control(x_hat, targets, self.cfg)
+        if not self.spec.constrained:
+            return Plan(u_nom, u_nom, (), "ok", False, None, 0)
+        live_ids = list(range(n)) if live is None else sorted(live)
+        live_set = set(live_ids)
+        edges = [e for e in problem.candidate_edges(x_hat, self.cfg.r_comm_m, links)
+                 if e[0] in live_set and e[1] in live_set]
+        tree, status, fell_back = self.select_tree(edges, x_hat, cov, u_nom, live_ids)
+        rows = problem.build_rows(self.cfg, self.spec, x_hat, cov, edges, tree)
+        res = self.qp.solve(rows, u_nom)
+        return Plan(res.u, u_nom, tree, status, fell_back, res.status, rows.n_pair_rows)

@@ -1,0 +1,178 @@
+"""Typed, validated configuration of the control algorithm (rows, tree, QP, C-ADMM, estimator).
+
+Loaded once at the edge from a scenario's ``[control]`` table plus CLI overrides, then passed down
+explicitly. Everything here is a frozen dataclass validated at construction; nothing reads the
+environment. World facts the robot side needs (time step, radio range, obstacle map) are part of the
+config because a real robot would be configured with them too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+RowFamily = Literal["certified", "faithful", "deterministic"]
+Estimator = Literal["raw", "kalman"]
+AdmmVariant = Literal["one-exchange", "two-exchange"]
+LocalSolver = Literal["daqp", "osqp"]
+
+METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field and what to do."""
+
+
+def _prob(name: str, v: float) -> None:
+    if not (0.0 < v < 1.0):
+        raise ConfigError(f"{name}: must lie strictly between 0 and 1, got {v}")
+
+
+def _pos(name: str, v: float, *, zero_ok: bool = False) -> None:
+    if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
+        raise ConfigError(f"{name}: must be {'>= 0' if zero_ok else '> 0'} and finite, got {v}")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Parameters of ALGORITHMS.md sections 3-7 (defaults: section 8.2)."""
+
+    sigma_s: float = 0.9
+    sigma_o: float = 0.9
+    sigma_c: float = 0.9
+    gamma_s: float = 2.0
+    gamma_o: float = 2.0
+    gamma_c: float = 2.0
+    r_safe_m: float = 0.06
+    r_obs_m: float = 0.23
+    r_comm_m: float = 0.6
+    alpha_mps: float = 0.5
+    gain: float = 1.0
+    dt_s: float = 0.033
+    rows: RowFamily = "certified"
+    quirk2r: bool = False
+    eps_split: tuple[float, float, float] = (0.475, 0.05, 0.475)
+    discrete_margin: bool = False
+    obstacle_filter_m: float = 1.0
+    obstacles: tuple[tuple[float, float], ...] = ()
+    mccst_uncertain_safety: bool = False
+    slack_weight: float = 1e4
+    estimator: Estimator = "raw"
+    # Kalman filter process model: executed velocity = command + N(0, actuation_cov).
+    actuation_cov: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
+    # C-ADMM (sections 6.3-6.7)
+    admm_variant: AdmmVariant = "one-exchange"
+    admm_rho: float = 0.25
+    admm_max_iter: int = 60
+    admm_delta_mps: float = 0.005
+    admm_eps_abs: float = 1e-4
+    admm_eps_rel: float = 1e-3
+    admm_tau_max: int = 5
+    admm_anchored: bool = True
+    local_solver: LocalSolver = "daqp"
+    # Dec-LCT tree protocol
+    tree_round_budget: int = 60
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_s", "sigma_o", "sigma_c"):
+            _prob(name, getattr(self, name))
+        for name in ("gamma_s", "gamma_o", "gamma_c", "r_safe_m", "r_obs_m", "r_comm_m", "alpha_mps",
+                     "gain", "dt_s", "obstacle_filter_m", "slack_weight", "admm_rho"):
+            _pos(name, float(getattr(self, name)))
+        for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel"):
+            _pos(name, float(getattr(self, name)), zero_ok=True)
+        if self.rows not in ("certified", "faithful", "deterministic"):
+            raise ConfigError(f"rows: must be certified, faithful or deterministic, got {self.rows!r}")
+        if self.estimator not in ("raw", "kalman"):
+            raise ConfigError(f"estimator: must be raw or kalman, got {self.estimator!r}")
+        if self.admm_variant not in ("one-exchange", "two-exchange"):
+            raise ConfigError(f"admm_variant: must be one-exchange or two-exchange, got {self.admm_variant!r}")
+        if self.local_solver not in ("daqp", "osqp"):
+            raise ConfigError(f"local_solver: must be daqp or osqp, got {self.local_solver!r}")
+        if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
+                abs(sum(self.eps_split) - 1.0) > 1e-9:
+            raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.admm_max_iter < 1 or self.admm_tau_max < 1 or self.tree_round_budget < 1:
+            raise ConfigError("admm_max_iter, admm_tau_max, tree_round_budget: must be >= 1")
+        if self.gamma_s * self.dt_s > 1.0:
+            raise ConfigError(f"gamma_s: gamma_s * dt_s must be <= 1 (section 3.2), got {self.gamma_s * self.dt_s}")
+        for o in self.obstacles:
+            if len(o) != 2 or not all(math.isfinite(c) for c in o):
+                raise ConfigError(f"obstacles: each obstacle is [x, y] with finite numbers, got {o}")
+        c = self.actuation_cov
+        if len(c) != 2 or any(len(r) != 2 for r in c) or c[0][1] != c[1][0] or c[0][0] < 0 or c[1][1] < 0 \
+                or c[0][0] * c[1][1] - c[0][1] ** 2 < -1e-15:
+            raise ConfigError(f"actuation_cov: a symmetric positive semidefinite 2x2 matrix, got {c}")
+
+    @property
+    def cbox_discrete_margin(self) -> float:
+        """Amount subtracted from each unnormalised C-BOX constant: dt (2 alpha)^2 (section 3.4)."""
+        return self.dt_s * (2.0 * self.alpha_mps) ** 2 if self.discrete_margin else 0.0
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, object], **overrides: object) -> ControlConfig:
+        """Build from a scenario ``[control]`` table; unknown keys are an error naming the key."""
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, object] = {}
+        for key, val in {**dict(table), **{k: v for k, v in overrides.items() if v is not None}}.items():
+            if key not in known:
+                raise ConfigError(f"{key}: unknown control parameter (known: {', '.join(sorted(known))})")
+            default = known[key].default
+            if isinstance(default, bool):
+                if not isinstance(val, bool):
+                    raise ConfigError(f"{key}: must be true or false, got {val!r}")
+            elif isinstance(default, int) and not isinstance(default, bool):
+                if not isinstance(val, int) or isinstance(val, bool):
+                    raise ConfigError(f"{key}: must be an integer, got {val!r}")
+            elif isinstance(default, float):
+                if not isinstance(val, int | float) or isinstance(val, bool):
+                    raise ConfigError(f"{key}: must be a number, got {val!r}")
+                val = float(val)
+            elif isinstance(default, tuple):
+                if not isinstance(val, list | tuple):
+                    raise ConfigError(f"{key}: must be a list, got {val!r}")
+                val = _to_tuple(val)
+            values[key] = val
+        try:
+            return cls(**values)  # type: ignore[arg-type]
+        except TypeError as exc:  # pragma: no cover - guarded above
+            raise ConfigError(str(exc)) from exc
+
+
+def _to_tuple(v: object) -> object:
+    if isinstance(v, list | tuple):
+        return tuple(_to_tuple(x) for x in v)
+    if isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    return v
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What a method changes in the per-step problem (ALGORITHMS.md 8.4)."""
+
+    name: str
+    constrained: bool = True
+    conn_rows: RowFamily = "certified"
+    tree: Literal["lct", "fixed-lct", "fixed-graph"] = "lct"
+    safety_z: bool = True
+    decentralized: bool = False
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @classmethod
+    def for_method(cls, method: str, cfg: ControlConfig) -> MethodSpec:
+        if method not in METHODS:
+            raise ConfigError(f"method: must be one of {', '.join(METHODS)}, got {method!r}")
+        fam = cfg.rows
+        if method == "nominal":
+            return cls(method, constrained=False)
+        if method == "mccst":
+            return cls(method, conn_rows="deterministic", safety_z=cfg.mccst_uncertain_safety)
+        if method == "fixed-lct":
+            return cls(method, conn_rows=fam, tree="fixed-lct")
+        if method == "fixed-graph":
+            return cls(method, conn_rows=fam, tree="fixed-graph")
+        return cls(method, conn_rows=fam, decentralized=(method == "dec-lct"))

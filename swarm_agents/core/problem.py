@@ -1,0 +1,167 @@
+"""The per-step problem: which pairs are coupled, their rows, the edge weights (ALGORITHMS.md 1, 4.2, 6.1).
+
+Shared by the central planner (all robots at once) and by each agent (its own pairs only). Pair data are
+always evaluated in canonical order (i < j) with the elementwise row builders of :mod:`barrier`, so an
+agent's rows and weights are bit-identical to the central planner's.
+
+Conventions of this implementation [OURS, documented in README]: the communication graph is the set of
+pairs that are both measured within range (d_hat <= R_c, ALGORITHMS.md 1) and linked by the radio (true
+range, ARCHITECTURE.md 4); robots can only couple with robots they can hear. Safety pairs are the graph's
+edges (8.2 "all pairs with d_hat <= R_c"). Fallback tree edges farther than R_c keep their connectivity rows
+only (9a).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import barrier
+from .config import ControlConfig, MethodSpec
+from .tree import Edge
+
+F = NDArray[np.float64]
+I = NDArray[np.int64]
+
+SAFETY, CONNECTIVITY = 0, 1
+
+
+def nominal_control(x_hat: F, target: F, cfg: ControlConfig) -> F:
+    """u_nom = sat(-k (x_hat - c)) with the inscribed 8-gon radius alpha cos(pi/8) (9a). Shapes (m,2)."""
+    return barrier.saturate(-cfg.gain * (x_hat - target), cfg.alpha_mps * float(np.cos(np.pi / 8.0)))
+
+
+def candidate_edges(x_hat: F, r_comm: float, links: Iterable[Edge] | None) -> list[Edge]:
+    """Graph edges: radio links (or all pairs when links is None) with measured distance <= R_c."""
+    n = x_hat.shape[0]
+    if links is None:
+        iu, ju = np.triu_indices(n, 1)
+        pairs = np.stack([iu, ju], axis=1)
+    else:
+        lst = sorted({(min(a, b), max(a, b)) for a, b in links if a != b})
+        pairs = np.array(lst, dtype=np.int64).reshape(-1, 2)
+    if pairs.shape[0] == 0:
+        return []
+    dx = x_hat[pairs[:, 0]] - x_hat[pairs[:, 1]]
+    d = np.sqrt(dx[:, 0] * dx[:, 0] + dx[:, 1] * dx[:, 1])
+    keep = d <= r_comm
+    return [(int(a), int(b)) for a, b in pairs[keep]]
+
+
+def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
+    """Unnormalised connectivity rows of m pairs: (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1."""
+    margin = cfg.cbox_discrete_margin
+    if spec.conn_rows == "deterministic":
+        return barrier.cdet(xi, xj, cfg.r_comm_m, cfg.gamma_c, margin)
+    if spec.conn_rows == "faithful":
+        return barrier.faithful_connectivity(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, margin)
+    return barrier.cbox(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, cfg.eps_split, margin)
+
+
+def safety_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
+    """Unnormalised safety rows of m pairs: (m,2), (m,2), (m,)."""
+    if spec.conn_rows == "faithful":
+        return barrier.faithful_safety(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, cfg.quirk2r)
+    return barrier.slin(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, use_z=spec.safety_z)
+
+
+def obstacle_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F,
+                  robots: Sequence[int]) -> tuple[I, F, F]:
+    """Normalised obstacle rows for ``robots``: robot index (k,), a (k,2), b (k,); obstacles within 1 m (9a)."""
+    if not cfg.obstacles or not len(robots):
+        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
+    obs = np.asarray(cfg.obstacles, dtype=np.float64)
+    rid = np.repeat(np.asarray(robots, dtype=np.int64), obs.shape[0])
+    xo = np.tile(obs, (len(robots), 1))
+    xi = x_hat[rid]
+    dx = xi - xo
+    keep = dx[:, 0] * dx[:, 0] + dx[:, 1] * dx[:, 1] <= cfg.obstacle_filter_m ** 2
+    rid, xo, xi = rid[keep], xo[keep], xi[keep]
+    Si = cov[rid]
+    if spec.conn_rows == "faithful":
+        a, b = barrier.faithful_obstacle(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, cfg.quirk2r)
+    else:
+        a, b = barrier.olin(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, use_z=spec.safety_z)
+    a_n, _, b_n = barrier.normalize(a, None, b)
+    return rid, a_n, b_n
+
+
+def edge_weights(cfg: ControlConfig, spec: MethodSpec, edges: Sequence[Edge], x_hat: F, cov: F,
+                 u_nom: F) -> dict[Edge, float]:
+    """w_ij of 4.2 for every edge (i < j), from the method's unnormalised connectivity rows."""
+    if not edges:
+        return {}
+    e = np.asarray(edges, dtype=np.int64)
+    i, j = e[:, 0], e[:, 1]
+    ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
+    w = barrier.edge_weight(ai, aj, b, u_nom[i], u_nom[j])
+    return {(int(a), int(c)): float(x) for a, c, x in zip(i, j, w, strict=True)}
+
+
+@dataclass(frozen=True)
+class RowSet:
+    """Normalised rows of one step. Pair rows: endpoints pi, pj (m,), coefficients ai, aj (m,2), constants
+    b (m,), kind (m,) SAFETY or CONNECTIVITY. Single rows (obstacles): robot si (k,), sa (k,2), sb (k,)."""
+
+    pi: I
+    pj: I
+    ai: F
+    aj: F
+    b: F
+    kind: I
+    si: I
+    sa: F
+    sb: F
+
+    @property
+    def n_pair_rows(self) -> int:
+        return int(self.pi.shape[0])
+
+    def residuals(self, u: F) -> tuple[F, F]:
+        """Row values a_i^T u_i + a_j^T u_j + b (m,) and a^T u_i + b (k,) at controls u (N,2)."""
+        ui, uj = u[self.pi], u[self.pj]
+        pv = (self.ai[:, 0] * ui[:, 0] + self.ai[:, 1] * ui[:, 1] + self.aj[:, 0] * uj[:, 0]
+              + self.aj[:, 1] * uj[:, 1] + self.b)
+        us = u[self.si]
+        sv = self.sa[:, 0] * us[:, 0] + self.sa[:, 1] * us[:, 1] + self.sb
+        return pv, sv
+
+
+def build_pair_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safety_pairs: Sequence[Edge],
+                    conn_edges: Sequence[Edge]) -> tuple[I, I, F, F, F, I]:
+    """Normalised pair rows for the given safety pairs and enforced connectivity edges (all i < j)."""
+    parts: list[tuple[I, I, F, F, F, I]] = []
+    if safety_pairs:
+        e = np.asarray(safety_pairs, dtype=np.int64)
+        i, j = e[:, 0], e[:, 1]
+        ai, aj, b = safety_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
+        ai_n, aj_n, b_n = barrier.normalize(ai, aj, b)
+        assert aj_n is not None
+        parts.append((i, j, ai_n, aj_n, b_n, np.full(len(i), SAFETY, np.int64)))
+    if conn_edges:
+        e = np.asarray(conn_edges, dtype=np.int64)
+        i, j = e[:, 0], e[:, 1]
+        ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
+        k = b.shape[1]
+        ai_n, aj_n, b_n = barrier.normalize(ai, aj, b)
+        assert aj_n is not None
+        parts.append((np.repeat(i, k), np.repeat(j, k), ai_n.reshape(-1, 2), aj_n.reshape(-1, 2),
+                      b_n.reshape(-1), np.full(len(i) * k, CONNECTIVITY, np.int64)))
+    if not parts:
+        z = np.zeros(0, np.int64)
+        return z, z, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), z
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]),
+            np.concatenate([p[4] for p in parts]), np.concatenate([p[5] for p in parts]))
+
+
+def build_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safety_pairs: Sequence[Edge],
+               conn_edges: Sequence[Edge], robots: Sequence[int] | None = None) -> RowSet:
+    """Every row of the central QP (6.1) for one step."""
+    pi, pj, ai, aj, b, kind = build_pair_rows(cfg, spec, x_hat, cov, safety_pairs, conn_edges)
+    rob = list(range(x_hat.shape[0])) if robots is None else list(robots)
+    si, sa, sb = obstacle_rows(cfg, spec, x_hat, cov, rob)
+    return RowSet(pi, pj, ai, aj, b, kind, si, sa, sb)

@@ -1,0 +1,116 @@
+"""The centralised QP of ALGORITHMS.md 6.1 and its soft-slack fallback (3.7), solved with OSQP.
+
+    min sum_i |u_i - u_nom_i|^2   s.t.  pair rows, obstacle rows, 8-gon bound on every u_i
+
+OSQP is set up once per sparsity structure and updated (q, A values, bounds) while the structure repeats,
+warm-started. A solve returns a status; infeasibility is a result, not an exception: the same QP is
+re-solved with one slack s_r >= 0 per barrier row at cost ``slack_weight * sum s_r^2``, the control bound
+kept hard. Kept out: which rows exist (:mod:`problem`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .barrier import octagon
+from .problem import RowSet
+
+F = NDArray[np.float64]
+QpStatus = Literal["optimal", "slack", "failed"]
+
+_SETTINGS: dict[str, Any] = dict(verbose=False, eps_abs=1e-8, eps_rel=1e-8, eps_prim_inf=1e-7,
+                                 eps_dual_inf=1e-7, polishing=True, max_iter=20000, warm_starting=True)
+
+
+@dataclass(frozen=True)
+class QpResult:
+    """u (N,2); status optimal | slack (soft fallback used) | failed (u = 0 applied); slack (m+k,) or None."""
+
+    u: F
+    status: QpStatus
+    iterations: int
+    max_slack: float
+
+
+def _assemble(rows: RowSet, n: int, alpha: float, with_slack: bool) -> tuple[sp.csc_matrix, F, F, int]:
+    """Stack barrier rows, then the 8-gon rows; optional slack columns. Returns A, l, u, n_barrier."""
+    m, k = rows.n_pair_rows, rows.si.shape[0]
+    nb = m + k
+    oct_a, oct_u = octagon(alpha)
+    r_pair = np.repeat(np.arange(m), 4)
+    c_pair = np.stack([2 * rows.pi, 2 * rows.pi + 1, 2 * rows.pj, 2 * rows.pj + 1], axis=1).reshape(-1)
+    v_pair = np.concatenate([rows.ai, rows.aj], axis=1).reshape(-1)
+    r_s = m + np.repeat(np.arange(k), 2)
+    c_s = np.stack([2 * rows.si, 2 * rows.si + 1], axis=1).reshape(-1)
+    v_s = rows.sa.reshape(-1)
+    robots = np.arange(n)
+    r_o = nb + (robots[:, None] * 8 + np.arange(8)[None, :]).repeat(2, axis=1).reshape(-1)
+    c_o = np.tile(np.array([0, 1]), 8 * n) + np.repeat(2 * robots, 16)
+    v_o = np.tile(oct_a.reshape(-1), n)
+    rr, cc, vv = [r_pair, r_s, r_o], [c_pair, c_s, c_o], [v_pair, v_s, v_o]
+    n_var = 2 * n
+    if with_slack:
+        rr.append(np.arange(nb))
+        cc.append(2 * n + np.arange(nb))
+        vv.append(np.ones(nb))
+        rr.append(nb + 8 * n + np.arange(nb))  # s >= 0
+        cc.append(2 * n + np.arange(nb))
+        vv.append(np.ones(nb))
+        n_var += nb
+    n_rows = nb + 8 * n + (nb if with_slack else 0)
+    A = sp.csc_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(n_rows, n_var))
+    lo = np.concatenate([-rows.b, -rows.sb, np.full(8 * n, -np.inf)] + ([np.zeros(nb)] if with_slack else []))
+    hi = np.concatenate([np.full(nb, np.inf), np.tile(oct_u, n)] + ([np.full(nb, np.inf)] if with_slack else []))
+    return A, lo, hi, nb
+
+
+class CentralQp:
+    """OSQP for the swarm-wide QP, re-used across steps while the row structure repeats."""
+
+    def __init__(self, alpha: float, slack_weight: float = 1e4) -> None:
+        self.alpha = alpha
+        self.slack_weight = slack_weight
+        self._solver: osqp.OSQP | None = None
+        self._structure: tuple[int, bytes] | None = None
+        self.setups = 0
+
+    def _solve(self, rows: RowSet, u_nom: F, with_slack: bool) -> tuple[Any, int]:
+        n = u_nom.shape[0]
+        A, lo, hi, nb = _assemble(rows, n, self.alpha, with_slack)
+        q = -2.0 * u_nom.reshape(-1)
+        diag = np.full(2 * n, 2.0)
+        if with_slack:
+            q = np.concatenate([q, np.zeros(nb)])
+            diag = np.concatenate([diag, np.full(nb, 2.0 * self.slack_weight)])
+            solver = osqp.OSQP()
+            solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_SETTINGS)
+            self.setups += 1
+            return solver.solve(), nb
+        key = (n, A.indices.tobytes() + A.indptr.tobytes())
+        if self._solver is None or key != self._structure:
+            self._solver = osqp.OSQP()
+            self._solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_SETTINGS)
+            self._structure = key
+            self.setups += 1
+        else:
+            self._solver.update(q=q, l=lo, u=hi, Ax=A.data)
+        return self._solver.solve(), nb
+
+    def solve(self, rows: RowSet, u_nom: F) -> QpResult:
+        """Solve for u (N,2); fall back to the slack QP, then to u = 0 (flagged ``failed``)."""
+        n = u_nom.shape[0]
+        res, _ = self._solve(rows, u_nom, with_slack=False)
+        if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED,):
+            return QpResult(np.asarray(res.x[: 2 * n]).reshape(n, 2), "optimal", int(res.info.iter), 0.0)
+        res, _ = self._solve(rows, u_nom, with_slack=True)
+        if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
+            x = np.asarray(res.x)
+            slack = float(np.max(x[2 * n:], initial=0.0))
+            return QpResult(x[: 2 * n].reshape(n, 2), "slack", int(res.info.iter), slack)
+        return QpResult(np.zeros((n, 2)), "failed", int(res.info.iter), float("nan"))

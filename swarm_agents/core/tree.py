@@ -1,0 +1,93 @@
+"""The subgroup-constrained least-constraining spanning tree (ALGORITHMS.md section 4.3).
+
+Lexicographic Kruskal on the key (1[g(i) != g(j)], w_ij, i, j): intra-subgroup edges first, then the
+lightest edges joining subgroups. The keys are distinct, so the tree is unique; every distributed
+protocol in :mod:`dmst` ends with exactly this tree. Also: detection of a disconnected graph or
+subgroup and the keep-previous-tree fallback. Kept out: how the weights are computed (:mod:`problem`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+Edge = tuple[int, int]
+TreeStatus = Literal["ok", "graph_disconnected", "subgroup_disconnected"]
+
+
+def canonical(i: int, j: int) -> Edge:
+    return (i, j) if i < j else (j, i)
+
+
+def edge_key(e: Edge, w: float, groups: Sequence[int]) -> tuple[int, float, int, int]:
+    """Lexicographic key of edge e = (i, j), i < j (4.3)."""
+    i, j = e
+    return (int(groups[i] != groups[j]), w, i, j)
+
+
+class _UnionFind:
+    def __init__(self, nodes: Iterable[int]) -> None:
+        self.parent = {v: v for v in nodes}
+
+    def find(self, v: int) -> int:
+        root = v
+        while self.parent[root] != root:
+            root = self.parent[root]
+        while self.parent[v] != root:
+            self.parent[v], v = root, self.parent[v]
+        return root
+
+    def union(self, a: int, b: int) -> bool:
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb:
+            return False
+        if rb < ra:
+            ra, rb = rb, ra
+        self.parent[rb] = ra
+        return True
+
+
+@dataclass(frozen=True)
+class TreeResult:
+    """Kruskal's output: the edges (sorted), and whether G and every G[V_m] were connected."""
+
+    edges: tuple[Edge, ...]
+    status: TreeStatus
+
+
+def lct(nodes: Sequence[int], weights: dict[Edge, float], groups: Sequence[int]) -> TreeResult:
+    """Lexicographic Kruskal over ``nodes`` with edge weights {(i, j): w}, i < j (4.3).
+
+    Returns the spanning forest and a status: ``graph_disconnected`` when fewer than |V| - 1 edges were
+    found, ``subgroup_disconnected`` when the number of intra-group tree edges is below |V| - M (9a).
+    """
+    node_set = set(nodes)
+    uf = _UnionFind(node_set)
+    ordered = sorted((edge_key(e, w, groups), e) for e, w in weights.items()
+                     if e[0] in node_set and e[1] in node_set)
+    chosen: list[Edge] = []
+    intra = 0
+    for key, e in ordered:
+        if uf.union(*e):
+            chosen.append(e)
+            intra += 1 - key[0]
+            if len(chosen) == len(node_set) - 1:
+                break
+    n_groups = len({groups[v] for v in node_set})
+    status: TreeStatus = "ok"
+    if len(chosen) < len(node_set) - 1:
+        status = "graph_disconnected"
+    elif intra < len(node_set) - n_groups:
+        status = "subgroup_disconnected"
+    return TreeResult(tuple(sorted(chosen)), status)
+
+
+def choose_tree(result: TreeResult, previous: tuple[Edge, ...] | None) -> tuple[tuple[Edge, ...], bool]:
+    """The tree to enforce: the new LCT when valid, else the previous one (4.3 fallback).
+
+    Returns (edges, fell_back). With no previous tree the (partial) new forest is used.
+    """
+    if result.status == "ok" or previous is None:
+        return result.edges, result.status != "ok"
+    return previous, True

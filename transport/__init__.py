@@ -1,0 +1,1 @@
+"""Message transport: interface, key expressions, codec, in-memory bus, fault wrapper, Zenoh adapter."""
