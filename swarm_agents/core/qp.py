@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -24,8 +25,28 @@ from .problem import RowSet
 F = NDArray[np.float64]
 QpStatus = Literal["optimal", "slack", "failed"]
 
-_SETTINGS: dict[str, Any] = dict(verbose=False, eps_abs=1e-8, eps_rel=1e-8, eps_prim_inf=1e-7,
-                                 eps_dual_inf=1e-7, polishing=True, max_iter=20000, warm_starting=True)
+_SETTINGS: dict[str, Any] = dict(verbose=False, eps_abs=1e-7, eps_rel=1e-7, eps_prim_inf=1e-5,
+                                 eps_dual_inf=1e-5, polishing=True, max_iter=10000, warm_starting=True,
+                                 check_termination=10)
+
+# The slack QP is badly conditioned (penalty 1e4 against unit cost): a stiffer rho converges ~2x faster.
+_SLACK_SETTINGS: dict[str, Any] = {**_SETTINGS, "eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 10.0,
+                                   "adaptive_rho_interval": 25, "max_iter": 20000}
+_DAQP_MAX_VARS = 1500
+
+
+class _DaqpInfo:
+    def __init__(self, flag: int) -> None:
+        self.status_val = osqp.SolverStatus.OSQP_SOLVED if flag in (1, 2) else osqp.SolverStatus.OSQP_UNSOLVED
+        self.iter = 0
+
+
+class _DaqpResult:
+    """daqp's answer dressed as an OSQP result (x, info.status_val, info.iter)."""
+
+    def __init__(self, x: F, flag: int) -> None:
+        self.x = x
+        self.info = _DaqpInfo(flag)
 
 
 @dataclass(frozen=True)
@@ -38,7 +59,8 @@ class QpResult:
     max_slack: float
 
 
-def _assemble(rows: RowSet, n: int, alpha: float, with_slack: bool) -> tuple[sp.csc_matrix, F, F, int]:
+def _assemble(rows: RowSet, n: int, alpha: float, with_slack: bool,
+              slack_scale: float = 1.0) -> tuple[sp.csc_matrix, F, F, int]:
     """Stack barrier rows, then the 8-gon rows; optional slack columns. Returns A, l, u, n_barrier."""
     m, k = rows.n_pair_rows, rows.si.shape[0]
     nb = m + k
@@ -55,10 +77,10 @@ def _assemble(rows: RowSet, n: int, alpha: float, with_slack: bool) -> tuple[sp.
     v_o = np.tile(oct_a.reshape(-1), n)
     rr, cc, vv = [r_pair, r_s, r_o], [c_pair, c_s, c_o], [v_pair, v_s, v_o]
     n_var = 2 * n
-    if with_slack:
+    if with_slack:  # slack column scaled by 1/sqrt(W): cost sum t^2 on t = sqrt(W) s keeps P = 2 I
         rr.append(np.arange(nb))
         cc.append(2 * n + np.arange(nb))
-        vv.append(np.ones(nb))
+        vv.append(np.full(nb, slack_scale))
         rr.append(nb + 8 * n + np.arange(nb))  # s >= 0
         cc.append(2 * n + np.arange(nb))
         vv.append(np.ones(nb))
@@ -82,16 +104,20 @@ class CentralQp:
 
     def _solve(self, rows: RowSet, u_nom: F, with_slack: bool) -> tuple[Any, int]:
         n = u_nom.shape[0]
-        A, lo, hi, nb = _assemble(rows, n, self.alpha, with_slack)
+        A, lo, hi, nb = _assemble(rows, n, self.alpha, with_slack, 1.0 / np.sqrt(self.slack_weight))
         q = -2.0 * u_nom.reshape(-1)
         diag = np.full(2 * n, 2.0)
         if with_slack:
             q = np.concatenate([q, np.zeros(nb)])
-            diag = np.concatenate([diag, np.full(nb, 2.0 * self.slack_weight)])
+            diag = np.concatenate([diag, np.full(nb, 2.0)])
+            if A.shape[1] <= _DAQP_MAX_VARS:  # exact dense active set: ~50 ms at N = 48
+                x, _, flag, _ = daqp.solve(np.diag(diag), q, A.toarray(), np.where(np.isinf(hi), 1e30, hi),
+                                           np.where(np.isinf(lo), -1e30, lo))
+                return _DaqpResult(np.asarray(x), int(flag)), nb
             solver = osqp.OSQP()
-            solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_SETTINGS)
+            solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_SLACK_SETTINGS)
             self.setups += 1
-            return solver.solve(), nb
+            return solver.solve(raise_error=False), nb
         key = (n, A.indices.tobytes() + A.indptr.tobytes())
         if self._solver is None or key != self._structure:
             self._solver = osqp.OSQP()
@@ -100,7 +126,7 @@ class CentralQp:
             self.setups += 1
         else:
             self._solver.update(q=q, l=lo, u=hi, Ax=A.data)
-        return self._solver.solve(), nb
+        return self._solver.solve(raise_error=False), nb
 
     def solve(self, rows: RowSet, u_nom: F) -> QpResult:
         """Solve for u (N,2); fall back to the slack QP, then to u = 0 (flagged ``failed``)."""
@@ -109,8 +135,11 @@ class CentralQp:
         if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED,):
             return QpResult(np.asarray(res.x[: 2 * n]).reshape(n, 2), "optimal", int(res.info.iter), 0.0)
         res, _ = self._solve(rows, u_nom, with_slack=True)
-        if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
+        ok = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+              osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+        if res.info.status_val in ok and np.all(np.isfinite(res.x)):
+            # an unfinished slack solve is still the best available compromise; the step is flagged anyway
             x = np.asarray(res.x)
-            slack = float(np.max(x[2 * n:], initial=0.0))
+            slack = float(np.max(x[2 * n:], initial=0.0)) / np.sqrt(self.slack_weight)
             return QpResult(x[: 2 * n].reshape(n, 2), "slack", int(res.info.iter), slack)
         return QpResult(np.zeros((n, 2)), "failed", int(res.info.iter), float("nan"))

@@ -1,0 +1,465 @@
+"""Scenario files: the typed, validated description of one experiment, and its geometry.
+
+A scenario is a TOML file under ``deploy/scenarios/`` (see ``paper48.toml`` for every key). It is parsed
+once at the edge into frozen dataclasses that validate themselves at construction, so a copy made with
+``Scenario.with_overrides`` or ``dataclasses.replace`` is checked too. Every problem is reported as a
+one-line ``ScenarioError`` of the form ``<file>: <field>: <what is wrong and what to do>``.
+
+Also here, because they are facts of the scenario rather than of the simulation: the initial grid, the
+sector assignment of robots to subgroups and within-group ranks (ALGORITHMS.md 8.2 and 9a), the task
+targets c_i(t) (8.1) and the check that the initial graph and every subgroup are connected.
+
+Kept out: the ``[control]`` table is passed through untouched (the robot side parses it), and nothing
+here draws random numbers or knows about time, processes or transports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping, Set
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from sim_server.radio import links
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "deploy" / "scenarios"
+TASKS = ("rendezvous", "circle")
+LAYOUTS = ("grid",)
+Matrix2 = tuple[tuple[float, float], tuple[float, float]]
+Point = tuple[float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid. ``str(err)`` is one line: ``<source>: <field>: <problem and fix>``."""
+
+    def __init__(self, field: str, problem: str, source: str = "scenario") -> None:
+        super().__init__(f"{source}: {field}: {problem}")
+        self.field = field
+        self.problem = problem
+        self.source = source
+
+    def __reduce__(self) -> tuple[type[ScenarioError], tuple[str, str, str]]:
+        return (ScenarioError, (self.field, self.problem, self.source))
+
+    def with_source(self, source: str) -> ScenarioError:
+        """The same error attributed to ``source`` (a file path)."""
+        return ScenarioError(self.field, self.problem, source)
+
+
+def _check(ok: bool, field: str, problem: str) -> None:
+    if not ok:
+        raise ScenarioError(field, problem)
+
+
+def _finite_pos(v: float, field: str, *, zero_ok: bool = False) -> None:
+    ok = math.isfinite(v) and (v >= 0 if zero_ok else v > 0)
+    _check(ok, field, f"must be {'>= 0' if zero_ok else '> 0'} and finite, got {v!r}")
+
+
+def _psd(m: Matrix2, field: str) -> None:
+    a = np.array(m, dtype=np.float64)
+    _check(a.shape == (2, 2) and bool(np.all(np.isfinite(a))), field, "must be a finite 2x2 matrix")
+    _check(a[0, 1] == a[1, 0], field, f"must be symmetric, got off-diagonal {a[0, 1]!r} and {a[1, 0]!r}")
+    w = np.linalg.eigvalsh(a)
+    _check(bool(w[0] >= -1e-12 * max(1.0, float(abs(w[1])))), field,
+           f"must be positive semi-definite, smallest eigenvalue is {w[0]:.3g}")
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """Time step, horizon, robot size and circular obstacles (centres in m, one shared radius)."""
+
+    dt_s: float
+    steps: int
+    robot_diameter_m: float
+    obstacle_radius_m: float
+    obstacles: tuple[Point, ...] = ()
+
+    def __post_init__(self) -> None:
+        _finite_pos(self.dt_s, "world.dt_s")
+        _check(self.steps >= 1, "world.steps", f"must be an integer >= 1, got {self.steps!r}")
+        _finite_pos(self.robot_diameter_m, "world.robot_diameter_m")
+        _finite_pos(self.obstacle_radius_m, "world.obstacle_radius_m")
+        for k, o in enumerate(self.obstacles):
+            _check(all(math.isfinite(c) for c in o), f"world.obstacles[{k}]", "must be finite [x, y]")
+
+    @property
+    def obstacle_array(self) -> NDArray[np.float64]:
+        """Obstacle centres, shape (K, 2) (K may be 0)."""
+        return np.array(self.obstacles, dtype=np.float64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class InitSpec:
+    """Initial layout: a ``cols`` x ``rows`` grid of pitch ``spacing_m`` centred at ``center``.
+
+    Robots fill the cells in row-major order (row 0 is the lowest y, column 0 the lowest x); the last row
+    may be partly filled, which is what ``Scenario.with_overrides(robots=N)`` produces for awkward N.
+    """
+
+    layout: str
+    cols: int
+    rows: int
+    spacing_m: float
+    center: Point = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _check(self.layout in LAYOUTS, "init.layout", f"must be one of {LAYOUTS}, got {self.layout!r}")
+        _check(self.cols >= 1, "init.cols", f"must be an integer >= 1, got {self.cols!r}")
+        _check(self.rows >= 1, "init.rows", f"must be an integer >= 1, got {self.rows!r}")
+        _finite_pos(self.spacing_m, "init.spacing_m")
+        _check(all(math.isfinite(c) for c in self.center), "init.center", "must be finite [x, y]")
+
+
+@dataclass(frozen=True)
+class GroupSpec:
+    """One subgroup and its task (ALGORITHMS.md 8.1): ``rendezvous`` at ``center`` or ``circle`` around it."""
+
+    name: str
+    size: int
+    task: str
+    center: Point
+    radius_m: float | None = None
+    period_steps_per_robot: float | None = None
+
+    def __post_init__(self) -> None:
+        where = f"groups[{self.name!r}]"
+        _check(bool(self.name), "groups.name", "must be a non-empty string")
+        _check(self.size >= 1, f"{where}.size", f"must be an integer >= 1, got {self.size!r}")
+        _check(self.task in TASKS, f"{where}.task", f"must be one of {TASKS}, got {self.task!r}")
+        _check(all(math.isfinite(c) for c in self.center), f"{where}.center", "must be finite [x, y]")
+        if self.task == "circle":
+            _check(self.radius_m is not None, f"{where}.radius_m", "is required for a circle task")
+            _check(self.period_steps_per_robot is not None, f"{where}.period_steps_per_robot",
+                   "is required for a circle task")
+            assert self.radius_m is not None and self.period_steps_per_robot is not None
+            _finite_pos(self.radius_m, f"{where}.radius_m")
+            _finite_pos(self.period_steps_per_robot, f"{where}.period_steps_per_robot")
+        else:
+            _check(self.radius_m is None and self.period_steps_per_robot is None, f"{where}.radius_m",
+                   "radius_m and period_steps_per_robot apply to circle tasks only; remove them")
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Sensor noise N(0, cov_scale * sensor_cov) per robot and step; executed u = u + N(0, actuation_cov)."""
+
+    sensor_cov: Matrix2
+    cov_scale: float = 1.0
+    actuation_cov: Matrix2 = ((0.0, 0.0), (0.0, 0.0))
+
+    def __post_init__(self) -> None:
+        _psd(self.sensor_cov, "noise.sensor_cov")
+        _finite_pos(self.cov_scale, "noise.cov_scale")
+        _psd(self.actuation_cov, "noise.actuation_cov")
+
+    @property
+    def sensor_matrix(self) -> NDArray[np.float64]:
+        """The effective sensor covariance cov_scale * sensor_cov, shape (2, 2)."""
+        return self.cov_scale * np.array(self.sensor_cov, dtype=np.float64)
+
+    @property
+    def actuation_matrix(self) -> NDArray[np.float64]:
+        """The actuation covariance, shape (2, 2)."""
+        return np.array(self.actuation_cov, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class RadioSpec:
+    """Communication range R_c and the per-link, per-step loss probability of the radio model."""
+
+    range_m: float
+    link_loss: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite_pos(self.range_m, "radio.range_m")
+        _check(0.0 <= self.link_loss < 1.0, "radio.link_loss", f"must lie in [0, 1), got {self.link_loss!r}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole experiment. ``control`` is the raw ``[control]`` table, read-only, parsed by the robot side."""
+
+    name: str
+    description: str
+    world: WorldSpec
+    init: InitSpec
+    groups: tuple[GroupSpec, ...]
+    noise: NoiseSpec
+    radio: RadioSpec
+    control: Mapping[str, object] = dataclasses.field(default_factory=dict)
+    source_path: Path | None = None
+
+    def __post_init__(self) -> None:
+        _check(bool(self.name), "name", "must be a non-empty string")
+        _check(len(self.groups) >= 1, "groups", "define at least one [[groups]] table")
+        names = [g.name for g in self.groups]
+        _check(len(set(names)) == len(names), "groups.name", f"names must be unique, got {names}")
+        n, cells = self.n_robots, self.init.cols * self.init.rows
+        _check((self.init.rows - 1) * self.init.cols < n <= cells, "groups.size",
+               f"sizes sum to {n} but the {self.init.cols} x {self.init.rows} grid holds "
+               f"{(self.init.rows - 1) * self.init.cols + 1}..{cells} robots; fix the sizes or the grid")
+        _check(all(isinstance(k, str) for k in self.control), "control", "keys must be strings")
+        object.__setattr__(self, "control", MappingProxyType(dict(self.control)))
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        values = [getattr(self, f.name) for f in dataclasses.fields(self)]
+        values[7] = dict(self.control)
+        return (Scenario, tuple(values))
+
+    @property
+    def n_robots(self) -> int:
+        """Total number of robots N (the sum of the group sizes)."""
+        return sum(g.size for g in self.groups)
+
+    def with_overrides(self, robots: int | None = None, steps: int | None = None,
+                       range_m: float | None = None, cov_scale: float | None = None) -> Scenario:
+        """A validated copy with CLI overrides applied (``None`` keeps the file's value).
+
+        ``robots=N`` (if it differs from the file) splits N as evenly as possible over the groups in file
+        order (the first N mod M groups get one more) and lays them on a grid of the same pitch and centre
+        with cols = ceil(sqrt(4N/3)) and rows = ceil(N/cols), i.e. a 4:3 grid (8 x 6 for N = 48) whose
+        last row may be partly filled. N must be at least the number of groups.
+        """
+        out = self
+        if robots is not None and robots != self.n_robots:
+            m = len(self.groups)
+            if robots < m:
+                raise ScenarioError("robots", f"must be >= the number of groups ({m}), got {robots}",
+                                    self._source)
+            sizes = [robots // m + (1 if k < robots % m else 0) for k in range(m)]
+            cols = math.ceil(math.sqrt(robots * 4.0 / 3.0))
+            rows = math.ceil(robots / cols)
+            groups = tuple(dataclasses.replace(g, size=s) for g, s in zip(self.groups, sizes, strict=True))
+            out = self._replace(out, groups=groups, init=dataclasses.replace(self.init, cols=cols, rows=rows))
+        if steps is not None:
+            out = self._replace(out, world=self._replace(out.world, steps=steps))
+        if range_m is not None:
+            out = self._replace(out, radio=self._replace(out.radio, range_m=range_m))
+        if cov_scale is not None:
+            out = self._replace(out, noise=self._replace(out.noise, cov_scale=cov_scale))
+        return out
+
+    @property
+    def _source(self) -> str:
+        return str(self.source_path) if self.source_path is not None else self.name
+
+    def _replace(self, obj: Any, **changes: Any) -> Any:
+        try:
+            return dataclasses.replace(obj, **changes)
+        except ScenarioError as err:
+            raise err.with_source(f"{self._source} (with overrides)") from None
+
+
+# --------------------------------------------------------------------------------------------- loading
+
+
+def _keys(table: object, field: str, required: Set[str], optional: Set[str] = frozenset()) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ScenarioError(field, "must be a table")
+    unknown = sorted(set(table) - required - optional)
+    if unknown:
+        raise ScenarioError(f"{field}.{unknown[0]}" if field else unknown[0],
+                            f"unknown key; allowed keys are {sorted(required | optional)}")
+    missing = sorted(required - set(table))
+    if missing:
+        raise ScenarioError(f"{field}.{missing[0]}" if field else missing[0], "is required but missing")
+    return table
+
+
+def _num(v: object, field: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ScenarioError(field, f"must be a number, got {v!r}")
+    return float(v)
+
+
+def _int(v: object, field: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ScenarioError(field, f"must be an integer, got {v!r}")
+    return v
+
+
+def _str(v: object, field: str) -> str:
+    if not isinstance(v, str):
+        raise ScenarioError(field, f"must be a string, got {v!r}")
+    return v
+
+
+def _point(v: object, field: str) -> Point:
+    if not isinstance(v, list) or len(v) != 2:
+        raise ScenarioError(field, f"must be a pair [x, y], got {v!r}")
+    return (_num(v[0], field), _num(v[1], field))
+
+
+def _matrix(v: object, field: str) -> Matrix2:
+    if not isinstance(v, list) or len(v) != 2 or not all(isinstance(r, list) and len(r) == 2 for r in v):
+        raise ScenarioError(field, f"must be a 2x2 matrix [[a, b], [c, d]], got {v!r}")
+    return (_point(v[0], field), _point(v[1], field))
+
+
+def _group(raw: object, k: int) -> GroupSpec:
+    f = f"groups[{k}]"
+    t = _keys(raw, f, {"name", "size", "task", "center"}, {"radius_m", "period_steps_per_robot"})
+    radius, period = t.get("radius_m"), t.get("period_steps_per_robot")
+    return GroupSpec(name=_str(t["name"], f"{f}.name"), size=_int(t["size"], f"{f}.size"),
+                     task=_str(t["task"], f"{f}.task"), center=_point(t["center"], f"{f}.center"),
+                     radius_m=None if radius is None else _num(radius, f"{f}.radius_m"),
+                     period_steps_per_robot=None if period is None else _num(period,
+                                                                            f"{f}.period_steps_per_robot"))
+
+
+def _parse(raw: dict[str, Any], path: Path) -> Scenario:
+    top = _keys(raw, "", {"name", "world", "init", "groups", "noise", "radio"}, {"description", "control"})
+    w = _keys(top["world"], "world", {"dt_s", "steps", "robot_diameter_m", "obstacle_radius_m"},
+              {"obstacles"})
+    obstacles = w.get("obstacles", [])
+    if not isinstance(obstacles, list):
+        raise ScenarioError("world.obstacles", "must be a list of [x, y] pairs")
+    world = WorldSpec(dt_s=_num(w["dt_s"], "world.dt_s"), steps=_int(w["steps"], "world.steps"),
+                      robot_diameter_m=_num(w["robot_diameter_m"], "world.robot_diameter_m"),
+                      obstacle_radius_m=_num(w["obstacle_radius_m"], "world.obstacle_radius_m"),
+                      obstacles=tuple(_point(o, f"world.obstacles[{k}]") for k, o in enumerate(obstacles)))
+    i = _keys(top["init"], "init", {"layout", "cols", "rows", "spacing_m"}, {"center"})
+    init = InitSpec(layout=_str(i["layout"], "init.layout"), cols=_int(i["cols"], "init.cols"),
+                    rows=_int(i["rows"], "init.rows"), spacing_m=_num(i["spacing_m"], "init.spacing_m"),
+                    center=_point(i.get("center", [0.0, 0.0]), "init.center"))
+    if not isinstance(top["groups"], list):
+        raise ScenarioError("groups", "must be an array of tables ([[groups]])")
+    groups = tuple(_group(g, k) for k, g in enumerate(top["groups"]))
+    n = _keys(top["noise"], "noise", {"sensor_cov"}, {"cov_scale", "actuation_cov"})
+    noise = NoiseSpec(sensor_cov=_matrix(n["sensor_cov"], "noise.sensor_cov"),
+                      cov_scale=_num(n.get("cov_scale", 1.0), "noise.cov_scale"),
+                      actuation_cov=_matrix(n.get("actuation_cov", [[0.0, 0.0], [0.0, 0.0]]),
+                                            "noise.actuation_cov"))
+    r = _keys(top["radio"], "radio", {"range_m"}, {"link_loss"})
+    radio = RadioSpec(range_m=_num(r["range_m"], "radio.range_m"),
+                      link_loss=_num(r.get("link_loss", 0.0), "radio.link_loss"))
+    control = top.get("control", {})
+    if not isinstance(control, dict):
+        raise ScenarioError("control", "must be a table")
+    total = sum(g.size for g in groups)
+    if total != init.cols * init.rows:
+        raise ScenarioError("groups.size", f"sizes sum to {total} but the {init.cols} x {init.rows} grid has "
+                            f"{init.cols * init.rows} cells; make them equal (only --robots fills a grid "
+                            "partly)")
+    return Scenario(name=_str(top["name"], "name"),
+                    description=_str(top.get("description", ""), "description"), world=world, init=init,
+                    groups=groups, noise=noise, radio=radio, control=control, source_path=path)
+
+
+def available_scenarios() -> list[str]:
+    """Names of the scenario files shipped in deploy/scenarios/."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")) if SCENARIO_DIR.is_dir() else []
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario: a shipped name (``"paper48"``) or a path to a ``.toml`` file."""
+    arg = str(name_or_path)
+    path = Path(arg)
+    if not (path.suffix == ".toml" or path.exists()):
+        path = SCENARIO_DIR / f"{arg}.toml"
+    if not path.is_file():
+        raise ScenarioError("scenario", f"no such scenario file; available names: "
+                            f"{', '.join(available_scenarios()) or 'none'} (or pass a path to a .toml file)",
+                            arg)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        return _parse(raw, path)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError("toml", f"not valid TOML ({err}); fix the syntax", str(path)) from None
+    except ScenarioError as err:
+        raise err.with_source(str(path)) from None
+
+
+# -------------------------------------------------------------------------------------------- geometry
+
+
+def _grid_offsets(init: InitSpec, n: int) -> NDArray[np.float64]:
+    """Offsets of the first n row-major cells from the grid centre, shape (n, 2)."""
+    k = np.arange(n)
+    col, row = k % init.cols, k // init.cols
+    return np.column_stack([(col - (init.cols - 1) / 2.0) * init.spacing_m,
+                            (row - (init.rows - 1) / 2.0) * init.spacing_m]).astype(np.float64)
+
+
+def initial_positions(scenario: Scenario) -> NDArray[np.float64]:
+    """Initial true positions x_i(0), shape (N, 2); robot id i is the i-th row-major grid cell."""
+    return _grid_offsets(scenario.init, scenario.n_robots) + np.array(scenario.init.center, dtype=np.float64)
+
+
+def _angle_order(scenario: Scenario) -> NDArray[np.int64]:
+    """Robot ids sorted by theta' = (atan2(y, x) + pi/4 + 1e-9) mod 2 pi about the grid centre, stable."""
+    off = _grid_offsets(scenario.init, scenario.n_robots)
+    theta = np.mod(np.arctan2(off[:, 1], off[:, 0]) + np.pi / 4.0 + 1e-9, 2.0 * np.pi)
+    return np.argsort(theta, kind="stable").astype(np.int64)
+
+
+def group_of(scenario: Scenario) -> NDArray[np.int64]:
+    """Subgroup index g(i) of every robot, shape (N,): consecutive blocks of the angle order (9a)."""
+    order = _angle_order(scenario)
+    out = np.empty(scenario.n_robots, dtype=np.int64)
+    out[order] = np.repeat(np.arange(len(scenario.groups)), [g.size for g in scenario.groups])
+    return out
+
+
+def within_group_index(scenario: Scenario) -> NDArray[np.int64]:
+    """0-based rank of every robot in the angle order within its subgroup, shape (N,) (9a)."""
+    order = _angle_order(scenario)
+    out = np.empty(scenario.n_robots, dtype=np.int64)
+    out[order] = np.concatenate([np.arange(g.size) for g in scenario.groups])
+    return out
+
+
+def targets(scenario: Scenario, step: int) -> NDArray[np.float64]:
+    """Task targets c_i(t) at integer step t, shape (N, 2) (ALGORITHMS.md 8.1).
+
+    rendezvous: c_i = x_m^task; circle: c_i = x_m^task + r_m (cos phi, sin phi) with
+    phi = 2 pi i / N_m + 2 pi t / (P N_m), i the within-group index and P = period_steps_per_robot.
+    """
+    g, idx = group_of(scenario), within_group_index(scenario)
+    out = np.empty((scenario.n_robots, 2), dtype=np.float64)
+    for m, spec in enumerate(scenario.groups):
+        sel = g == m
+        out[sel] = spec.center
+        if spec.task == "circle":
+            assert spec.radius_m is not None and spec.period_steps_per_robot is not None
+            phi = 2.0 * np.pi * idx[sel] / spec.size + 2.0 * np.pi * step / (spec.period_steps_per_robot
+                                                                             * spec.size)
+            out[sel] += spec.radius_m * np.column_stack([np.cos(phi), np.sin(phi)])
+    return out
+
+
+def _components(n: int, edges: list[tuple[int, int]]) -> int:
+    if n <= 1:
+        return n
+    e = np.array(edges, dtype=np.int64).reshape(-1, 2)
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    count, _ = connected_components(adj, directed=False)
+    return int(count)
+
+
+def check_initial_connectivity(scenario: Scenario) -> None:
+    """Raise ScenarioError unless G(0) (true distance <= R_c) and every induced G(0)[V_m] are connected."""
+    x, g = initial_positions(scenario), group_of(scenario)
+    r = scenario.radio.range_m
+    hint = "increase radio.range_m or reduce init.spacing_m"
+    count = _components(len(x), links(x, r))
+    if count > 1:
+        raise ScenarioError("radio.range_m", f"the initial graph is not connected: {count} components at "
+                            f"range {r} m; {hint}", scenario._source)
+    for m, spec in enumerate(scenario.groups):
+        members = np.flatnonzero(g == m)
+        count = _components(len(members), links(x[members], r))
+        if count > 1:
+            raise ScenarioError("radio.range_m", "the initial graph is not connected: subgroup "
+                                f"{spec.name!r} splits into {count} components at range {r} m; {hint}",
+                                scenario._source)

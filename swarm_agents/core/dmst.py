@@ -1,0 +1,213 @@
+"""Dec-LCT tree agreement: flooding of node records plus local lexicographic Kruskal (ALGORITHMS.md 5).
+
+Theory of operation. Every robot starts a control step knowing its own *node record*: its id, its
+subgroup, the neighbours it heard this step (measured distance <= R_c) and the edge weight w_ij of each
+(computed in canonical order, so both endpoints hold bit-identical weights). Robots flood records: in each
+round a robot broadcasts the records that some neighbour still lacks (each message also carries the ids
+the sender already has, so a lost message is repaired by the next round's retransmission). An edge exists
+iff both endpoints list each other. A robot's knowledge is *closed* when every node named in a record it
+holds has its record too: it then holds its whole connected component, which takes eccentricity rounds, at
+most the graph diameter. It then runs :func:`tree.lct` on the component, exactly as the central planner
+does, so every robot ends with the identical tree (the key is unique). If the component is not the whole
+live swarm, or a subgroup is split, the status says so and the previous tree stays enforced (4.3).
+
+Edge-membership handshake (5, rules 1-3): a robot's final message carries the tree edges it adopted. An
+incident edge is enforced iff (it is in the new tree and both endpoints adopted it) or (it was in the
+previous tree and not both endpoints completed the protocol). Both endpoints evaluate this rule on the
+same data and so agree. Kept out: transport, timing (the shell decides when a round is over).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+
+from .tree import Edge, TreeResult, TreeStatus, canonical, choose_tree, lct
+
+
+@dataclass(frozen=True)
+class NodeRecord:
+    """One robot's adjacency for this step: neighbours heard and the weight of each edge (same order)."""
+
+    node: int
+    group: int
+    nbrs: tuple[int, ...]
+    weights: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class TreeRound:
+    """What a robot broadcasts in one protocol round."""
+
+    sender: int
+    round: int
+    records: tuple[NodeRecord, ...]
+    have: tuple[int, ...]
+    complete: bool
+    adopted: tuple[Edge, ...]
+
+
+@dataclass
+class TreeProtocol:
+    """One robot's flooding state for one control step."""
+
+    rid: int
+    own: NodeRecord
+    live: frozenset[int]
+    previous: tuple[Edge, ...] = ()
+    records: dict[int, NodeRecord] = field(default_factory=dict)
+    neighbour_have: dict[int, frozenset[int]] = field(default_factory=dict)
+    neighbour_complete: dict[int, bool] = field(default_factory=dict)
+    neighbour_adopted: dict[int, frozenset[Edge]] = field(default_factory=dict)
+    round: int = 0
+    result: TreeResult | None = None
+    adopted: tuple[Edge, ...] = ()
+    sent_complete: bool = False
+    records_sent: int = 0
+
+    def __post_init__(self) -> None:
+        self.records[self.rid] = self.own
+
+    @property
+    def neighbours(self) -> tuple[int, ...]:
+        return self.own.nbrs
+
+    @property
+    def complete(self) -> bool:
+        return self.result is not None
+
+    def _closed(self) -> bool:
+        return all(n in self.records for rec in self.records.values() for n in rec.nbrs)
+
+    def _finish(self) -> None:
+        weights: dict[Edge, float] = {}
+        for rec in self.records.values():
+            for nb, w in zip(rec.nbrs, rec.weights, strict=True):
+                other = self.records.get(nb)
+                if other is not None and rec.node in other.nbrs and rec.node < nb:
+                    weights[(rec.node, nb)] = w
+        groups = {r.node: r.group for r in self.records.values()}
+        nodes = sorted(self.records)
+        res = lct(nodes, weights, _GroupLookup(groups))
+        if not self.live <= set(nodes):
+            res = TreeResult(res.edges, "graph_disconnected")
+        self.result = res
+        if res.status == "ok":
+            self.adopted = tuple(e for e in res.edges if self.rid in e)
+
+    def outgoing(self) -> TreeRound:
+        """The message of the current round: records some neighbour may lack, what we have, our status."""
+        if not self.complete and self._closed():
+            self._finish()
+        missing: list[NodeRecord] = []
+        for node in sorted(self.records):
+            if any(node not in self.neighbour_have.get(nb, frozenset()) for nb in self.neighbours
+                   if not self.neighbour_complete.get(nb, False)):
+                missing.append(self.records[node])
+        msg = TreeRound(self.rid, self.round, tuple(missing), tuple(sorted(self.records)), self.complete,
+                        self.adopted)
+        self.sent_complete = self.complete
+        self.records_sent += len(missing)
+        return msg
+
+    def on_round(self, received: Mapping[int, TreeRound]) -> None:
+        """Absorb the neighbours' messages of the current round (missing senders are simply absent)."""
+        for sender in sorted(received):
+            msg = received[sender]
+            for rec in msg.records:
+                self.records.setdefault(rec.node, rec)
+            self.neighbour_have[sender] = frozenset(msg.have)
+            if msg.complete:
+                self.neighbour_complete[sender] = True
+                self.neighbour_adopted[sender] = frozenset(msg.adopted)
+        self.round += 1
+        if not self.complete and self._closed():
+            self._finish()
+
+    def waiting_for(self) -> tuple[int, ...]:
+        """Neighbours whose message of this round is still needed (those that have not completed)."""
+        return tuple(nb for nb in self.neighbours if not self.neighbour_complete.get(nb, False))
+
+    @property
+    def done(self) -> bool:
+        """Complete, our complete message sent, and every neighbour complete: nothing more to exchange."""
+        return self.complete and self.sent_complete and not self.waiting_for()
+
+    def enforced(self) -> tuple[Edge, ...]:
+        """Incident edges to enforce this step (handshake rule of 5). Call when done or out of budget."""
+        prev = {e for e in self.previous if self.rid in e}
+        new = set(self.adopted)
+        out: set[Edge] = set()
+        for nb in self.neighbours:
+            e = canonical(self.rid, nb)
+            both_complete = self.complete and self.result is not None and self.neighbour_complete.get(nb, False)
+            partner_new = self.neighbour_adopted.get(nb, frozenset())
+            if (e in new and e in partner_new) or (e in prev and not (both_complete and self.result is not None and self.result.status == "ok")):
+                out.add(e)
+        return tuple(sorted(out))
+
+    def tree_status(self) -> TreeStatus:
+        return "graph_disconnected" if self.result is None else self.result.status
+
+    def full_tree(self) -> tuple[Edge, ...]:
+        """The whole agreed tree as this robot computed it (for telemetry); previous tree on fallback."""
+        if self.result is None:
+            return self.previous
+        edges, _ = choose_tree(self.result, self.previous or None)
+        return edges
+
+    def diameter(self) -> int:
+        """Hop diameter of the known component (every robot of it computes the same value)."""
+        nodes = sorted(self.records)
+        if len(nodes) < 2:
+            return 0
+        index = {v: k for k, v in enumerate(nodes)}
+        rows, cols = [], []
+        for rec in self.records.values():
+            for nb in rec.nbrs:
+                other = self.records.get(nb)
+                if other is not None and rec.node in other.nbrs:
+                    rows.append(index[rec.node])
+                    cols.append(index[nb])
+        g = csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(nodes), len(nodes)))
+        d = shortest_path(g, unweighted=True, directed=False)
+        finite = d[np.isfinite(d)]
+        return int(finite.max()) if finite.size else 0
+
+
+class _GroupLookup(Sequence[int]):
+    """Adapter so :func:`lct` can index a sparse id -> group mapping."""
+
+    def __init__(self, groups: Mapping[int, int]) -> None:
+        self._g = dict(groups)
+
+    def __getitem__(self, i: int) -> int:  # type: ignore[override]
+        return self._g[i]
+
+    def __len__(self) -> int:
+        return len(self._g)
+
+
+def flood_sync(records: Iterable[NodeRecord], live: Iterable[int], previous: tuple[Edge, ...] = (),
+               budget: int = 200, drop: object = None) -> dict[int, TreeProtocol]:
+    """Run the protocol for every robot with synchronous rounds (tests and benchmarks).
+
+    ``drop``: optional callable (sender, receiver, round) -> bool that loses a message.
+    """
+    live_set = frozenset(live)
+    protos = {r.node: TreeProtocol(r.node, r, live_set, previous) for r in records}
+    for _ in range(budget):
+        if all(p.done for p in protos.values()):
+            break
+        out = {rid: p.outgoing() for rid, p in protos.items() if not p.done}
+        for rid, p in protos.items():
+            if p.done:
+                continue
+            got = {nb: out[nb] for nb in p.neighbours if nb in out
+                   and not (callable(drop) and drop(nb, rid, p.round))}
+            p.on_round(got)
+    return protos

@@ -1,0 +1,202 @@
+"""CentralPlanner per method (ALGORITHMS.md 4.3, 4.4, 6.1, 8.4) against independently rebuilt trees and rows."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from swarm_agents.core.central import CentralPlanner
+from swarm_agents.core.config import ControlConfig
+
+from . import _reference as ref
+
+# See test_qp_reference.py: qp.py's osqp solve() call warns; that defect is pinned there.
+pytestmark = pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning")
+
+N = 12
+ALPHA = 0.5
+BIG_W = 1e3  # > sum |w|: puts every inter-group edge after every intra-group edge (4.3)
+
+
+def instance(seed: int) -> tuple[ControlConfig, np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """4 x 3 jittered grid (spacing 0.25), one subgroup per grid row, random targets, one obstacle nearby."""
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(4) * 0.25, np.arange(3) * 0.25)
+    x = np.column_stack([gx.ravel(), gy.ravel()]) - [0.375, 0.25] + rng.uniform(-0.03, 0.03, (N, 2))
+    groups = [k // 4 for k in range(N)]
+    cfg = ControlConfig(alpha_mps=ALPHA, obstacles=((0.0, 0.85),))
+    targets = rng.uniform(-1.5, 1.5, (N, 2))
+    return cfg, x, np.tile(ref.COV, (N, 1, 1)), targets, groups
+
+
+def ref_nominal(x: np.ndarray, targets: np.ndarray, cfg: ControlConfig) -> np.ndarray:
+    u = -cfg.gain * (x - targets)
+    lim = cfg.alpha_mps * math.cos(math.pi / 8)
+    nrm = np.linalg.norm(u, axis=1, keepdims=True)
+    return np.where(nrm > lim, u * lim / np.maximum(nrm, 1e-300), u)
+
+
+def ref_edges(x: np.ndarray, r_comm: float) -> list[tuple[int, int]]:
+    return [(i, j) for i in range(N) for j in range(i + 1, N) if np.linalg.norm(x[i] - x[j]) <= r_comm]
+
+
+def ref_conn_rows(method: str, cfg: ControlConfig, x: np.ndarray, i: int, j: int) -> list:
+    if method == "mccst":
+        return [ref.cdet(x[i], x[j], cfg.r_comm_m, cfg.gamma_c)]
+    return ref.cbox(x[i], x[j], ref.COV, ref.COV, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c)
+
+
+def ref_tree(method: str, cfg: ControlConfig, x: np.ndarray, targets: np.ndarray,
+             groups: list[int]) -> tuple[tuple[int, int], ...]:
+    """networkx MST with weights w + BIG_W * 1[cross-group], w from the reference rows of 4.2."""
+    u_nom = ref_nominal(x, targets, cfg)
+    g = nx.Graph()
+    for i, j in ref_edges(x, cfg.r_comm_m):
+        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j), u_nom[i], u_nom[j])
+        g.add_edge(i, j, weight=w + BIG_W * (groups[i] != groups[j]))
+    mst = nx.minimum_spanning_tree(g, algorithm="kruskal")
+    return tuple(sorted((min(e), max(e)) for e in mst.edges()))
+
+
+def ref_dense_rows(method: str, cfg: ControlConfig, x: np.ndarray, safety: list[tuple[int, int]],
+                   tree: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray, int]:
+    """Independently rebuilt, normalised rows as G u + g >= 0 over the stacked u (2N,); and the obstacle row count."""
+    use_z = method != "mccst"
+    G_rows, g = [], []
+
+    def add(i: int, ai: np.ndarray, j: int | None, aj: np.ndarray | None, b: float) -> None:
+        row = np.zeros(2 * N)
+        row[2 * i: 2 * i + 2] = ai
+        if j is not None and aj is not None:
+            row[2 * j: 2 * j + 2] = aj
+        G_rows.append(row)
+        g.append(b)
+
+    for i, j in safety:
+        ai, aj, b = ref.unit_row(*ref.slin(x[i], x[j], ref.COV, ref.COV, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s,
+                                           use_z=use_z))
+        add(i, ai, j, aj, b)
+    for i, j in tree:
+        for row in ref_conn_rows(method, cfg, x, i, j):
+            ai, aj, b = ref.unit_row(*row)
+            add(i, ai, j, aj, b)
+    n_obs = 0
+    for i in range(N):
+        for xo in cfg.obstacles:
+            if np.linalg.norm(x[i] - np.array(xo)) <= 1.0:  # 9a obstacle filter
+                a, b = ref.olin(x[i], ref.COV, np.array(xo), cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, use_z=use_z)
+                a, _, b = ref.unit_row(a, None, b)
+                add(i, a, None, None, b)
+                n_obs += 1
+    return np.array(G_rows), np.array(g), n_obs
+
+
+def check_rows_hold(method: str, cfg: ControlConfig, x: np.ndarray, u: np.ndarray,
+                    safety: list[tuple[int, int]], tree: tuple[tuple[int, int], ...]) -> None:
+    """Every independently rebuilt (normalised) row value >= -1e-6 at u, and the 8-gon bound."""
+    G, g, n_obs = ref_dense_rows(method, cfg, x, safety, tree)
+    assert n_obs > 0
+    vals = G @ u.reshape(-1) + g
+    assert vals.min() >= -1e-6, vals.min()
+    A, h = ref.octagon(cfg.alpha_mps)
+    assert np.all(u @ A.T <= h + 1e-6)
+
+
+SEEDS = [0, 1, 2]
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+def test_nominal_method_returns_the_saturated_nominal_control(seed: int) -> None:
+    cfg, x, cov, targets, groups = instance(seed)
+    plan = CentralPlanner(cfg, "nominal", groups).plan(x, cov, targets, None)
+    u_ref = ref_nominal(x, targets, cfg)
+    np.testing.assert_allclose(plan.u, u_ref, atol=1e-15, rtol=0)
+    np.testing.assert_allclose(plan.u_nom, u_ref, atol=1e-15, rtol=0)
+    assert plan.qp_status is None and plan.tree == () and plan.n_pair_rows == 0
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+@pytest.mark.parametrize("method", ["central-lct", "mccst"])
+def test_lct_methods_enforce_the_subgroup_first_mst_and_their_rows(method: str, seed: int) -> None:
+    cfg, x, cov, targets, groups = instance(seed)
+    plan = CentralPlanner(cfg, method, groups).plan(x, cov, targets, None)
+    tree = ref_tree(method, cfg, x, targets, groups)
+    assert plan.tree == tree
+    assert plan.tree_status == "ok" and not plan.tree_fallback
+    safety = ref_edges(x, cfg.r_comm_m)
+    k = 1 if method == "mccst" else 4
+    assert plan.n_pair_rows == len(safety) + k * len(tree)
+    assert plan.qp_status == "optimal"
+    np.testing.assert_allclose(plan.u_nom, ref_nominal(x, targets, cfg), atol=1e-15)
+    check_rows_hold(method, cfg, x, plan.u, safety, tree)
+    assert not np.allclose(plan.u, plan.u_nom, atol=1e-6)  # some row is active: the check is not vacuous
+
+
+def moved(seed: int, x: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1000 + seed)
+    return x + rng.uniform(-0.02, 0.02, x.shape), rng.uniform(-1.5, 1.5, targets.shape)
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+def test_fixed_lct_keeps_its_first_tree_when_positions_move(seed: int) -> None:
+    cfg, x, cov, targets, groups = instance(seed)
+    planner = CentralPlanner(cfg, "fixed-lct", groups)
+    first = planner.plan(x, cov, targets, None)
+    assert first.tree == ref_tree("fixed-lct", cfg, x, targets, groups)
+    x2, targets2 = moved(seed, x, targets)
+    assert ref_tree("central-lct", cfg, x2, targets2, groups) != first.tree  # recomputing would change it
+    second = planner.plan(x2, cov, targets2, None)
+    assert second.tree == first.tree
+    safety2 = ref_edges(x2, cfg.r_comm_m)
+    assert second.n_pair_rows == len(safety2) + 4 * len(first.tree)
+    assert second.qp_status == "optimal"
+    check_rows_hold("fixed-lct", cfg, x2, second.u, safety2, first.tree)
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+def test_fixed_graph_enforces_every_initial_edge(seed: int) -> None:
+    cfg, x, cov, targets, groups = instance(seed)
+    planner = CentralPlanner(cfg, "fixed-graph", groups)
+    first = planner.plan(x, cov, targets, None)
+    e0 = tuple(ref_edges(x, cfg.r_comm_m))
+    assert first.tree == e0
+    assert first.n_pair_rows == len(e0) + 4 * len(e0)
+    x2, targets2 = moved(seed, x, targets)
+    second = planner.plan(x2, cov, targets2, None)
+    assert second.tree == e0
+    assert second.n_pair_rows == len(ref_edges(x2, cfg.r_comm_m)) + 4 * len(e0)
+    for plan, xx in ((first, x), (second, x2)):
+        if plan.qp_status == "optimal":
+            check_rows_hold("fixed-graph", cfg, xx, plan.u, ref_edges(xx, cfg.r_comm_m), e0)
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+def test_central_lct_keeps_the_previous_tree_when_the_graph_disconnects(seed: int) -> None:
+    """4.3 fallback: robot 0 jumps out of range; the previous tree stays enforced (its stretched edge with C-BOX
+    rows only, 9a), the hard QP is then infeasible and the slack QP of 3.7 must be returned."""
+    cfg, x, cov, targets, groups = instance(seed)
+    planner = CentralPlanner(cfg, "central-lct", groups)
+    first = planner.plan(x, cov, targets, None)
+    x2 = x.copy()
+    x2[0] += [3.0, 0.0]
+    second = planner.plan(x2, cov, targets, None)
+    assert second.tree_status == "graph_disconnected" and second.tree_fallback
+    assert second.tree == first.tree
+    safety2 = ref_edges(x2, cfg.r_comm_m)
+    assert second.n_pair_rows == len(safety2) + 4 * len(first.tree)
+    G, g, _ = ref_dense_rows("central-lct", cfg, x2, safety2, first.tree)
+    u_nom = ref_nominal(x2, targets, cfg)
+    assert ref.dense_qp(u_nom, G, g, ALPHA)[1] == -1  # infeasible: robot 0 cannot close 3 m at once
+    u_ref, _, flag = ref.dense_slack_qp(u_nom, G, g, ALPHA, cfg.slack_weight)
+    assert flag == 1
+    assert second.qp_status == "slack"
+    np.testing.assert_allclose(second.u, u_ref, atol=1e-5, rtol=0)
+
+
+def test_dec_lct_is_not_a_central_method() -> None:
+    cfg, _, _, _, groups = instance(0)
+    with pytest.raises(ValueError, match="dec-lct"):
+        CentralPlanner(cfg, "dec-lct", groups)
