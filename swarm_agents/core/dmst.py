@@ -141,12 +141,13 @@ class TreeProtocol:
         """Incident edges to enforce this step (handshake rule of 5). Call when done or out of budget."""
         prev = {e for e in self.previous if self.rid in e}
         new = set(self.adopted)
+        new_ok = self.result is not None and self.result.status == "ok"
         out: set[Edge] = set()
         for nb in self.neighbours:
             e = canonical(self.rid, nb)
-            both_complete = self.complete and self.result is not None and self.neighbour_complete.get(nb, False)
+            both_complete = new_ok and self.neighbour_complete.get(nb, False)
             partner_new = self.neighbour_adopted.get(nb, frozenset())
-            if (e in new and e in partner_new) or (e in prev and not (both_complete and self.result is not None and self.result.status == "ok")):
+            if (e in new and e in partner_new) or (e in prev and not both_complete):
                 out.add(e)
         return tuple(sorted(out))
 
