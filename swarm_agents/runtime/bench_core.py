@@ -8,18 +8,31 @@ measured in the same run.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sim_server.scenario import group_of, initial_positions, load_scenario, targets
-from swarm_agents.core import barrier, problem, tree
-from swarm_agents.core.config import MethodSpec
+from swarm_agents.core import problem, tree
+from swarm_agents.core.config import ControlConfig, MethodSpec
 from swarm_agents.core.qp import CentralQp
 
 from .setup import control_config
 
 
-def _instance(n: int, seed: int) -> tuple[object, ...]:
+@dataclass(frozen=True)
+class Instance:
+    cfg: ControlConfig
+    x_hat: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    targets: NDArray[np.float64]
+    groups: list[int]
+    truth: NDArray[np.float64]
+
+
+def instance(n: int, seed: int) -> Instance:
+    """The paper48 layout grown to n robots, measured once with the scenario's noise."""
     sc = load_scenario("paper48").with_overrides(robots=n)
     cfg = control_config(sc)
     rng = np.random.default_rng(seed)
@@ -27,7 +40,7 @@ def _instance(n: int, seed: int) -> tuple[object, ...]:
     S = sc.noise.sensor_matrix
     x_hat = x + rng.multivariate_normal(np.zeros(2), S, size=n)
     cov = np.tile(S, (n, 1, 1))
-    return cfg, x_hat, cov, targets(sc, 0), [int(g) for g in group_of(sc)], x
+    return Instance(cfg, x_hat, cov, targets(sc, 0), [int(g) for g in group_of(sc)], x)
 
 
 def bench_core(sizes: tuple[int, ...] = (48, 200, 1000), repeats: int = 7, quick: bool = False) -> str:
@@ -36,22 +49,22 @@ def bench_core(sizes: tuple[int, ...] = (48, 200, 1000), repeats: int = 7, quick
     lines = ["| N | pairs | rows+weights ms | tree ms | QP ms | step total ms | QP status |",
              "|---|---|---|---|---|---|---|"]
     for n in sizes:
-        cfg, x_hat, cov, tgt, groups, x = _instance(n, 0)
-        assert isinstance(x_hat, np.ndarray) and isinstance(cov, np.ndarray) and isinstance(tgt, np.ndarray)
-        spec = MethodSpec.for_method("central-lct", cfg)  # type: ignore[arg-type]
-        qp = CentralQp(cfg.alpha_mps)  # type: ignore[attr-defined]
+        inst = instance(n, 0)
+        cfg, x_hat, cov, tgt, groups = inst.cfg, inst.x_hat, inst.cov, inst.targets, inst.groups
+        spec = MethodSpec.for_method("central-lct", cfg)
+        qp = CentralQp(cfg.alpha_mps)
         t_rows, t_tree, t_qp = [], [], []
         status = ""
         n_pairs = 0
         for _ in range(repeats):
             t0 = time.perf_counter()
-            u_nom = problem.nominal_control(x_hat, tgt, cfg)  # type: ignore[arg-type]
-            edges = problem.candidate_edges(x_hat, cfg.r_comm_m, None)  # type: ignore[attr-defined]
-            w = problem.edge_weights(cfg, spec, edges, x_hat, cov, u_nom)  # type: ignore[arg-type]
+            u_nom = problem.nominal_control(x_hat, tgt, cfg)
+            edges = problem.candidate_edges(x_hat, cfg.r_comm_m, None)
+            w = problem.edge_weights(cfg, spec, edges, x_hat, cov, u_nom)
             t1 = time.perf_counter()
             tr = tree.lct(range(n), w, groups)
             t2 = time.perf_counter()
-            rows = problem.build_rows(cfg, spec, x_hat, cov, edges, tr.edges)  # type: ignore[arg-type]
+            rows = problem.build_rows(cfg, spec, x_hat, cov, edges, tr.edges)
             res = qp.solve(rows, u_nom)
             t3 = time.perf_counter()
             t_rows.append(t1 - t0)
@@ -71,7 +84,6 @@ def _mc_pass(samples: int = 100_000, repeats: int = 5) -> str:
     rng = np.random.default_rng(0)
     S = np.diag([0.003, 0.004])[None]
     xi, xj = np.array([[0.3, 0.2]]), np.zeros((1, 2))
-    ai, aj, b = barrier.cbox(xi, xj, S, S, 0.6, 2.0, 0.9)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -1,0 +1,723 @@
+"""C-ADMM for the coupled CBF-QP: one robot's sans-IO state machine and a synchronous harness (ALGORITHMS.md 6).
+
+Theory of operation
+-------------------
+An :class:`AdmmAgent` is robot i's C-ADMM for one control step. It owns no sockets and no clock: the shell
+calls ``start()`` once, then ``on_round(packets)`` once per message round with whatever partner packets of
+that round arrived (a missing partner is simply absent), and sends each returned :class:`AdmmPacket` to
+all partners. ``on_round`` returns ``None`` once the agent has finished; ``result()`` then gives the control
+to apply. Everything is iterated in sorted-id order, so the outcome does not depend on the order in which
+packets arrive.
+
+The agent keeps y_i = (u_i^(i), {u_v^(i)}) - its own control and a copy of each coupled partner's - and
+solves a small QP (:mod:`localqp`) per iteration: the pair rows on (own, copy) tightened by delta (6.6.1),
+its obstacle rows, and the 8-gon on the own control and on every copy (6.2). Two variants:
+
+* ``one-exchange`` (6.7, default): solve -> ONE packet (own value, copies, copy duals) -> local dual update ->
+  solve. Unscaled duals lambda_{i,v}. The owner-side dual lambda_{i,i} is the sum of per-link terms
+  mu_{ij} that must equal -lambda_{j,i} (the copy holder's dual). Each packet therefore also carries the
+  sender's copy duals, and the owner re-derives mu_{ij} from j's last dual plus the increment j applies
+  when it receives the owner's current value. Under perfect delivery this is exactly 6.7. When packets are
+  lost the owner's term is corrected by the next packet that arrives, so sum_i lambda_{i,v} = 0 is restored
+  and cannot drift. A link's duals are updated only on the iteration's fresh packet. A stale (reused)
+  value only enters the penalty terms.
+* ``two-exchange`` (6.3): solve -> packet "copies" (u_v^(i) + w_{i,v} to each owner) -> every owner
+  computes z_v = mean over {v} U N_v (summed in id order) -> packet "consensus" (z_v) -> scaled dual update
+  w_{i,v} += u_v^(i) - z_v (only for z values received fresh this iteration) -> solve. Two rounds per iteration.
+
+Missing partners (6.6.4): the last received value is reused. A partner silent for more than ``tau_max``
+iterations is *half-split*: every row shared with it becomes a_own^T u_i + b/2 >= 0 (3.5), and its copy and
+duals are dropped (a new QP structure, set up once). From then on packets omit that partner. A partner that
+sees itself omitted half-splits the link too, so both ends hold complementary halves that sum to the row.
+
+Stopping (6.4): fixed budget K = ``admm_max_iter``. Early stop uses a propagated streak. Each packet carries
+streak_i = min(c_i, 1 + min_j streak_j), where c_i counts consecutive iterations whose local primal and dual
+residual terms were within tolerance. Streak >= S at i implies every robot at hop distance d was within
+tolerance for >= S - d iterations, so with S = diameter + 2 the whole swarm has converged. A stopping robot
+sends one ``final`` packet (done=True) declaring its anchors. A robot that receives a final packet stops
+too (the stop floods the graph), so no robot keeps iterating against a frozen partner.
+
+Applying the result (6.6.2, 6.6.3): with ``admm_anchored`` the robot solves the anchored split (3.5) on the
+untightened rows. Anchors are the owners' last published values: own values for one-exchange, z for
+two-exchange. Both ends of a link must use the same anchors. A link's anchors are the ones declared by the
+endpoint that stopped first (on a tie, the lower id), so the two anchored rows of a link sum exactly to the
+pair row. If the anchored QP is infeasible, or ``admm_anchored`` is off, the robot applies its own copy
+u_i^(i) from the last local QP, or 0 if that local QP failed.
+
+Status: ``local_infeasible`` (the last local QP needed slacks or failed) > ``stalled`` (not converged, and the
+local primal residual did not fall 10 % over the last max(5, K/5) iterations: the infeasible-joint-problem
+signal of 6.5) > ``converged`` (local terms within tolerance when it stopped) > ``max_iter``.
+
+:func:`run_sync` drives N agents in lock-step through the public API only, with optional dropped packets
+and delivery permutations: the tests' and benchmarks' model of the runtime. Kept out: wire encoding,
+timeouts and clocks (the runtime), which rows exist (:mod:`problem`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import AdmmVariant, ControlConfig
+from .localqp import LocalProblem, LocalQp, LocalStatus, admm_constraints, anchored_constraints
+from .problem import RowSet
+
+__all__ = ["DEFAULT_RELAXATION", "AdmmAgent", "AdmmPacket", "AdmmProtocolError", "AdmmResult", "AdmmStatus",
+           "AdmmWarm", "Applied", "LocalProblem", "Phase", "StopReason", "SyncResult", "run_sync"]
+
+F = NDArray[np.float64]
+Phase = Literal["exchange", "copies", "consensus", "final"]
+AdmmStatus = Literal["converged", "max_iter", "stalled", "local_infeasible"]
+Applied = Literal["anchored", "own_copy", "zero"]
+StopReason = Literal["streak", "max_iter", "partner", "isolated"]
+
+_STATUS_RANK: dict[AdmmStatus, int] = {"converged": 0, "max_iter": 1, "stalled": 2, "local_infeasible": 3}
+_STALL_GAIN = 0.9
+# Over-relaxation alpha (Boyd 3.4.3), measured best per variant (see swarm_agents.runtime.bench_admm); 1 = plain
+DEFAULT_RELAXATION: dict[AdmmVariant, float] = {"one-exchange": 1.8, "two-exchange": 1.5}
+
+
+class AdmmProtocolError(RuntimeError):
+    """The caller drove the agent illegally (on_round before start or after finishing, a future packet)."""
+
+
+@dataclass(frozen=True, eq=False)
+class AdmmPacket:
+    """One robot's message of one round (plain fields; the runtime maps it to the wire).
+
+    phase ``exchange`` (one-exchange): own = u_i^(i), copies = {j: u_j^(i)}, duals = {j: lambda_{i,j}}.
+    phase ``copies`` (two-exchange message A): own = u_i^(i), copies = {j: u_j^(i) + w_{i,j}}.
+    phase ``consensus`` (two-exchange message B): own = z_i, copies empty.
+    phase ``final`` (done=True): own = the sender's anchor for itself, copies = {j: its anchor for j}.
+    A coupled partner missing from ``copies`` (non-consensus phases) means the sender half-split that link.
+    ``duals`` may be left empty: the owner then falls back to accumulating its own link term (plain 6.7,
+    exact under perfect delivery but drifting under one-sided loss).
+    """
+
+    sender: int
+    round: int
+    iteration: int
+    phase: Phase
+    own: F
+    copies: Mapping[int, F]
+    streak: int
+    done: bool
+    duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class AdmmResult:
+    """Robot rid's outcome: the control to apply u (2,) and how it was obtained.
+
+    own_history (k,2): u_i^(i) after each local solve; residual_history (k,): the copy-side local primal
+    residual after each iteration (its squares summed over robots give the global r^k of 6.4 / 6.7).
+    """
+
+    rid: int
+    u: F
+    iterations: int
+    rounds: int
+    primal_residual_local: float
+    status: AdmmStatus
+    stop_reason: StopReason
+    applied: Applied
+    anchored: bool
+    half_split_partners: tuple[int, ...]
+    local_status: LocalStatus
+    own_history: F
+    residual_history: F
+    warm: AdmmWarm
+
+
+@dataclass(frozen=True, eq=False)
+class AdmmWarm:
+    """One robot's carry-over between control steps (init of 6.3 / 6.7, plus the duals).
+
+    values: id -> (2,) initial own control and copies (one-exchange) or z (two-exchange).
+    copy_duals: partner p -> lambda_{i,p} (one-exchange) or w_{i,p} (two-exchange).
+    own_duals: partner p -> mu_{ip}, the owner-side link term (one-exchange), or {rid: w_{i,i}} (two-exchange).
+    Ids absent from the dual maps start at 0 (new links). Duals carry over only at the same rho and
+    variant. In one-exchange the owner re-derives mu_{ip} from the holder's first packet, so stale warm
+    duals cannot break sum_i lambda_{i,v} = 0 (see the module docstring).
+    """
+
+    values: Mapping[int, F]
+    copy_duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
+    own_duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Declaration:
+    round: int
+    own: F
+    for_me: F | None
+
+
+def _as_block(vectors: Sequence[object]) -> F | None:
+    """Stack 2-vectors into (k,2) float64, or None when any of them is not a 2-vector of numbers."""
+    try:
+        out = np.array(vectors, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return out if out.shape == (len(vectors), 2) else None
+
+
+def _sq(v: F) -> float:
+    return float(v[0] * v[0] + v[1] * v[1])
+
+
+class AdmmAgent:
+    """Robot ``problem.rid``'s C-ADMM state machine for one control step (see the module docstring).
+
+    ``warm`` maps ids ({rid} U partners) to initial values - the copies (one-exchange) or z (two-exchange)
+    start there - or is an :class:`AdmmWarm` (values and duals, e.g. the previous step's ``result().warm``).
+    Missing values default to u_nom for the own id and 0 for a partner (the runtime passes the partners'
+    nominal controls for a cold start). ``stop_streak`` None means a fixed budget of K iterations.
+
+    Per-partner state is kept in (m,2) arrays whose rows follow :attr:`coupled_partners` (id order).
+    """
+
+    # per-coupled-partner arrays (row k belongs to self._coupled[k]); a half-split deletes the row
+    _SLOT_ARRAYS = ("_Y", "_lam", "_mu", "_rx_own", "_rx_copy", "_rx_dual", "_rx_has_dual", "_mid_c", "_mid_o",
+                    "_Z", "_W", "_Z_last", "_rx_a", "_rx_streak", "_heard")
+
+    def __init__(self, cfg: ControlConfig, problem: LocalProblem, warm: Mapping[int, F] | AdmmWarm | None = None,
+                 *, stop_streak: int | None = None, relaxation: float | None = None) -> None:
+        if stop_streak is not None and stop_streak < 1:
+            raise ValueError(f"stop_streak: must be >= 1 or None, got {stop_streak}")
+        relax = DEFAULT_RELAXATION[cfg.admm_variant] if relaxation is None else float(relaxation)
+        if not 0.0 < relax < 2.0:
+            raise ValueError(f"relaxation: must lie in (0, 2), got {relax}")
+        self._relax = relax
+        self.cfg = cfg
+        self.problem = problem
+        self.variant: AdmmVariant = cfg.admm_variant
+        self.rid = problem.rid
+        self._rho = float(cfg.admm_rho)
+        self._stop_streak = stop_streak
+        self._rpi = 1 if self.variant == "one-exchange" else 2  # message rounds per iteration
+        me, parts = self.rid, problem.partners
+        m = len(parts)
+
+        w0 = warm if isinstance(warm, AdmmWarm) else AdmmWarm(values={} if warm is None else warm)
+
+        def init(v: int, table: Mapping[int, F] = w0.values, own_default: bool = True) -> F:
+            if v in table:
+                return np.array(table[v], dtype=np.float64).reshape(2)
+            return problem.u_nom.copy() if (v == me and own_default) else np.zeros(2)
+
+        def duals(table: Mapping[int, F]) -> F:
+            return np.array([init(p, table) for p in parts]).reshape(m, 2)
+
+        self._coupled: list[int] = list(parts)
+        self._slot = {p: k for k, p in enumerate(parts)}
+        self._half: list[int] = []
+        own0 = init(me)
+        part0 = np.array([init(p) for p in parts]).reshape(m, 2)
+        self._own = own0.copy()
+        self._Y = part0.copy()                          # copies u_p^(i)
+        # one-exchange: copy duals lambda_{i,p}, owner-side link terms mu_{ip}, values received from p
+        self._lam = duals(w0.copy_duals)
+        self._mu = duals(w0.own_duals)
+        self._rx_own = part0.copy()                     # u_p^(p)
+        self._rx_copy = np.tile(own0, (m, 1))           # u_i^(p)
+        self._rx_dual = -self._mu                       # lambda_{p,i}
+        self._rx_has_dual = np.zeros(m, dtype=bool)
+        self._mid_c = part0.copy()                      # edge variables z_e of the copy links (6.7)
+        self._mid_o = np.tile(own0, (m, 1))             # and of the links to the holders of u_i
+        # two-exchange: consensus values, scaled duals, holders' u_i^(p) + w_{p,i} received by this owner
+        self._z_own, self._z_own_last = own0.copy(), own0.copy()
+        self._w_own = init(me, w0.own_duals, own_default=False)
+        self._Z = part0.copy()
+        self._W = duals(w0.copy_duals)
+        self._Z_last = part0.copy()
+        self._rx_a = np.tile(own0, (m, 1))
+        # bookkeeping
+        self._rx_streak = np.zeros(m, dtype=np.int64)
+        self._heard = np.zeros(m, dtype=np.int64)
+        self._seen = dict.fromkeys(parts, 0)
+        self._done: dict[int, _Declaration] = {}
+        self._round = 0
+        self._iter = 0
+        self._count = 0
+        self._streak = 0
+        self._stopping = False
+        self._stop_reason: StopReason = "max_iter"
+        self._decl: dict[int, tuple[F, F]] = {}
+        self._result: AdmmResult | None = None
+        self._local_status: LocalStatus = "solved"
+        self._hist_own: list[F] = []
+        self._hist_r: list[float] = []
+        self._hist_stop: list[float] = []
+        self.rejected = 0
+        self._f_last = np.zeros(0)
+        self._qp = self._build_qp()
+
+    # ----------------------------------------------------------------- public API
+    @property
+    def finished(self) -> bool:
+        return self._result is not None
+
+    @property
+    def coupled_partners(self) -> tuple[int, ...]:
+        """Partners whose rows are still fully coupled (not half-split), in id order."""
+        return tuple(self._coupled)
+
+    @property
+    def iteration(self) -> int:
+        """Local solves done so far."""
+        return self._iter
+
+    @property
+    def own_value(self) -> F:
+        """u_i^(i) from the last local solve (2,)."""
+        return self._own.copy()
+
+    @property
+    def local_qp(self) -> LocalQp:
+        """The current local QP solver (diagnostics and benchmarks)."""
+        return self._qp
+
+    @property
+    def last_linear_term(self) -> F:
+        """The linear term f of the last local solve (diagnostics and benchmarks)."""
+        return self._f_last.copy()
+
+    def start(self) -> AdmmPacket | None:
+        """Run the first local solve and return the first packet (round 1).
+
+        A robot without partners has nothing to agree on: it finishes at once and returns None.
+        """
+        if self._round != 0 or self._iter != 0:
+            raise AdmmProtocolError("start() called twice")
+        self._solve_next()
+        if not self.problem.partners:
+            self._count, self._stop_reason = int(self._local_status == "solved"), "isolated"
+            self._finish()
+            return None
+        return self._value_packet()
+
+    def waiting_for(self) -> tuple[int, ...]:
+        """Partners whose packet of the current round this robot still uses (coupled and not stopped)."""
+        if self._result is not None:
+            return ()
+        return tuple(p for p in self._coupled if p not in self._done)
+
+    def warm_start(self) -> AdmmWarm:
+        """The carry-over for the next control step (values and duals), available once finished."""
+        return self.result().warm
+
+    def on_round(self, packets: Mapping[int, AdmmPacket]) -> AdmmPacket | None:
+        """Consume the partner packets of the current round; return the next packet, or None when finished.
+
+        Packets from non-partners, with the wrong phase, non-finite values or not newer than the last one
+        from that sender are dropped (counted in ``rejected``). Older-round packets refresh stored values
+        but do not trigger dual updates.
+        """
+        if self._iter == 0:
+            raise AdmmProtocolError("on_round() before start()")
+        if self._result is not None:
+            raise AdmmProtocolError("on_round() after the agent finished")
+        cur = self._round
+        fresh, omitted = self._ingest(packets, cur)
+        if self._stopping:
+            self._finish()
+            return None
+        tau = self.cfg.admm_tau_max * self._rpi
+        silent = [p for k, p in enumerate(self._coupled) if p not in self._done and cur - self._heard[k] > tau]
+        for p in sorted(set(omitted) | set(silent)):
+            self._to_half(p)
+        mask = np.array([p in fresh for p in self._coupled], dtype=bool)
+        partner_stopped = bool(self._done)
+        if self.variant == "one-exchange":
+            self._one_exchange_update(mask)
+            return self._after_iteration(partner_stopped)
+        if cur % 2 == 1:  # message A received: owner computes z_i
+            if partner_stopped:
+                return self._stop("partner")
+            self._consensus()
+            return self._packet("consensus", self._z_own, {}, {})
+        self._two_exchange_update(mask)
+        return self._after_iteration(partner_stopped)
+
+    def result(self) -> AdmmResult:
+        if self._result is None:
+            raise AdmmProtocolError("result() before the agent finished")
+        return self._result
+
+    # ----------------------------------------------------------------- packets
+    def _packet(self, phase: Phase, own: F, copies: Mapping[int, F], duals: Mapping[int, F],
+                done: bool = False) -> AdmmPacket:
+        self._round += 1
+        return AdmmPacket(self.rid, self._round, self._iter, phase, own.copy(), copies, self._streak, done, duals)
+
+    def _value_packet(self) -> AdmmPacket:
+        c = self._coupled
+        if self.variant == "one-exchange":
+            Y, lam = self._Y.copy(), self._lam.copy()
+            return self._packet("exchange", self._own, {p: Y[k] for k, p in enumerate(c)},
+                                {p: lam[k] for k, p in enumerate(c)})
+        a = self._relax
+        A = a * self._Y + (1.0 - a) * self._Z + self._W
+        return self._packet("copies", self._own, {p: A[k] for k, p in enumerate(c)}, {})
+
+    def _expected_phase(self, rnd: int) -> Phase:
+        if self.variant == "one-exchange":
+            return "exchange"
+        return "copies" if rnd % 2 == 1 else "consensus"
+
+    def _ingest(self, packets: Mapping[int, AdmmPacket], cur: int) -> tuple[set[int], list[int]]:
+        """Store every acceptable packet; return (partners fresh this round, partners that omitted us).
+
+        The numeric fields this robot reads are checked in one batch (shape (2,), finite); a packet that
+        fails is dropped whole and counted in ``rejected``.
+        """
+        omitted: list[int] = []
+        me = self.rid
+        accepted: list[AdmmPacket] = []
+        seen, slot, expected = self._seen, self._slot, self._expected_phase(cur)
+        for p in self.problem.partners:
+            pkt = packets.get(p)
+            if pkt is None:
+                continue
+            rnd = pkt.round
+            if rnd > cur:
+                raise AdmmProtocolError(f"packet from {p} for round {rnd} delivered in round {cur}")
+            if pkt.sender != p or rnd <= seen[p]:
+                self.rejected += 1
+                continue
+            if pkt.done:
+                for_me = pkt.copies.get(me)
+                vals = _as_block([pkt.own] if for_me is None else [pkt.own, for_me])
+                if vals is None or not np.isfinite(vals).all():
+                    self.rejected += 1
+                    continue
+                seen[p] = rnd
+                self._done[p] = _Declaration(rnd, vals[0], None if for_me is None else vals[1])
+                continue
+            if pkt.phase != (expected if rnd == cur else self._expected_phase(rnd)):
+                self.rejected += 1
+                continue
+            seen[p] = rnd
+            if p not in slot:  # half-split partner: its values are no longer used
+                continue
+            if pkt.phase != "consensus" and me not in pkt.copies:
+                omitted.append(p)
+                continue
+            accepted.append(pkt)
+        if not accepted:
+            return set(), omitted
+        zero = np.zeros(2)
+        fields: list[Sequence[object]]
+        if self.variant == "one-exchange":
+            fields = [[q.own for q in accepted], [q.copies[me] for q in accepted],
+                      [q.duals.get(me, zero) for q in accepted]]
+        elif accepted[0].phase == "copies":
+            fields = [[q.copies[me] for q in accepted]]
+        else:
+            fields = [[q.own for q in accepted]]
+        blocks = [_as_block(f) for f in fields]
+        if any(b is None for b in blocks):  # a malformed packet: check them one by one
+            good = [all(_as_block([f[i]]) is not None for f in fields) for i in range(len(accepted))]
+            self.rejected += good.count(False)
+            accepted = [q for q, g in zip(accepted, good, strict=True) if g]
+            fields = [[x for x, g in zip(f, good, strict=True) if g] for f in fields]
+            blocks = [_as_block(f) if f else np.zeros((0, 2)) for f in fields]
+        arrs = [b for b in blocks if b is not None]
+        ok = np.ones(len(accepted), dtype=bool)
+        for b in arrs:
+            ok &= np.isfinite(b).all(axis=1)
+        self.rejected += int((~ok).sum())
+        slots = np.array([self._slot[q.sender] for q in accepted], dtype=np.int64)[ok]
+        targets = (["_rx_own", "_rx_copy", "_rx_dual"] if self.variant == "one-exchange"
+                   else ["_rx_a"] if accepted and accepted[0].phase == "copies" else ["_Z"])
+        for name, b in zip(targets, arrs, strict=True):
+            getattr(self, name)[slots] = b[ok]
+        if self.variant == "one-exchange":
+            self._rx_has_dual[slots] = np.array([me in q.duals for q in accepted], dtype=bool)[ok]
+        self._rx_streak[slots] = np.array([q.streak for q in accepted], dtype=np.int64)[ok]
+        self._heard[slots] = np.array([q.round for q in accepted], dtype=np.int64)[ok]
+        fresh = {q.sender for q, g in zip(accepted, ok, strict=True) if g and q.round == cur}
+        return fresh, omitted
+
+    # ----------------------------------------------------------------- local QP
+    def _build_qp(self) -> LocalQp:
+        A, lo, hi, n_soft = admm_constraints(self.problem, self._coupled, self._half, alpha=self.cfg.alpha_mps,
+                                             delta=self.cfg.admm_delta_mps)
+        m, rho = len(self._coupled), self._rho
+        if self.variant == "one-exchange":
+            h = np.concatenate([np.full(2, 2.0 + 2.0 * rho * m), np.full(2 * m, 2.0 * rho)])
+        else:
+            h = np.concatenate([np.full(2, 2.0 + rho), np.full(2 * m, rho)])
+        return LocalQp(h, A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
+                       slack_weight=self.cfg.slack_weight)
+
+    def _to_half(self, p: int) -> None:
+        """Replace every row shared with p by its half-split row (3.5, 6.6.4) and forget p's copy and duals."""
+        k = self._slot.get(p)
+        if k is None:
+            return
+        for name in self._SLOT_ARRAYS:
+            setattr(self, name, np.delete(getattr(self, name), k, axis=0))
+        self._coupled.remove(p)
+        self._slot = {q: j for j, q in enumerate(self._coupled)}
+        self._half = sorted([*self._half, p])
+        self._qp = self._build_qp()
+
+    def _solve_next(self) -> None:
+        """One local QP: 6.7 step (1) or 6.3 step (1) with the current duals and received values."""
+        rho, m = self._rho, len(self._coupled)
+        if self.variant == "one-exchange":
+            f_own = -2.0 * self.problem.u_nom + self._mu.sum(axis=0) - 2.0 * rho * self._mid_o.sum(axis=0)
+            f_cp = self._lam - 2.0 * rho * self._mid_c
+        else:
+            f_own = -2.0 * self.problem.u_nom - rho * (self._z_own - self._w_own)
+            f_cp = -rho * (self._Z - self._W)
+        f = np.concatenate([f_own, f_cp.reshape(-1)])
+        self._f_last = f
+        sol = self._qp.solve(f)
+        self._local_status = sol.status
+        self._own = sol.x[0:2].copy()
+        self._Y = sol.x[2:].reshape(m, 2).copy()
+        self._iter += 1
+        self._hist_own.append(self._own)
+
+    # ----------------------------------------------------------------- iteration steps
+    def _one_exchange_update(self, fresh: NDArray[np.bool_]) -> None:
+        """6.7 step (3) on the links with a fresh packet, then the local residual terms (6.4)."""
+        rho, own, a = self._rho, self._own, self._relax
+        dc = self._Y - self._rx_own
+        self._lam[fresh] += (a * rho) * dc[fresh]
+        mirror = fresh & self._rx_has_dual
+        self._mu[mirror] = -(self._rx_dual[mirror] + (a * rho) * (self._rx_copy[mirror] - own))
+        plain = fresh & ~self._rx_has_dual  # partner sent no duals: accumulate locally (plain 6.7)
+        self._mu[plain] += (a * rho) * (own - self._rx_copy[plain])
+        do = own - self._rx_copy
+        mc = (0.5 * a) * (self._Y + self._rx_own) + (1.0 - a) * self._mid_c
+        mo = (0.5 * a) * (own + self._rx_copy) + (1.0 - a) * self._mid_o
+        rc2 = float((dc * dc).sum())
+        s2 = float(((mc - self._mid_c) ** 2).sum() + ((mo - self._mid_o) ** 2).sum())
+        self._mid_c, self._mid_o = mc, mo
+        lam_own = self._mu.sum(axis=0)
+        self._record(r_copy=math.sqrt(rc2), r_local=math.sqrt(rc2 + float((do * do).sum())),
+                     s=2.0 * rho * math.sqrt(s2),  # edge-based ADMM: penalty 2 rho, z = the link midpoints
+                     y_norm=math.sqrt(_sq(own) + float((self._Y ** 2).sum())),
+                     z_norm=math.sqrt(float((mc * mc).sum() + (mo * mo).sum())),
+                     dual_norm=math.sqrt(float((self._lam ** 2).sum()) + _sq(lam_own)))
+
+    def _consensus(self) -> None:
+        """6.3 step (3) at owner i: z_i = mean over {i} U N_i of (u_i^(v) + w_{v,i}), summed in id order."""
+        pos = int(np.searchsorted(np.asarray(self._coupled, dtype=np.int64), self.rid))
+        a = self._relax
+        vals = np.insert(self._rx_a, pos, a * self._own + (1.0 - a) * self._z_own_last + self._w_own, axis=0)
+        self._z_own = vals.sum(axis=0) / vals.shape[0]
+
+    def _two_exchange_update(self, fresh: NDArray[np.bool_]) -> None:
+        """6.3 step (4) for the z values received fresh (and the own z), then the local residual terms."""
+        rho, a = self._rho, self._relax
+        d_own = self._own - self._z_own
+        self._w_own = self._w_own + a * self._own + (1.0 - a) * self._z_own_last - self._z_own
+        D = self._Y - self._Z
+        self._W[fresh] += (a * self._Y + (1.0 - a) * self._Z_last - self._Z)[fresh]
+        r = math.sqrt(_sq(d_own) + float((D * D).sum()))
+        s2 = _sq(self._z_own - self._z_own_last) + float(((self._Z - self._Z_last) ** 2).sum())
+        self._z_own_last, self._Z_last = self._z_own.copy(), self._Z.copy()
+        self._record(r_copy=r, r_local=r, s=rho * math.sqrt(s2),
+                     y_norm=math.sqrt(_sq(self._own) + float((self._Y ** 2).sum())),
+                     z_norm=math.sqrt(_sq(self._z_own) + float((self._Z ** 2).sum())),
+                     dual_norm=rho * math.sqrt(_sq(self._w_own) + float((self._W ** 2).sum())))
+
+    def _record(self, *, r_copy: float, r_local: float, s: float, y_norm: float, z_norm: float,
+                dual_norm: float) -> None:
+        """Local stopping test of 6.4: r <= sqrt(p) eps_abs + eps_rel max(|y|, |z|), s <= sqrt(p) eps_abs
+        + eps_rel |dual|, with p = 2 (1 + |N_i|) the size of y_i; updates the count and the streak."""
+        cfg = self.cfg
+        root_p = math.sqrt(2.0 * (1 + len(self._coupled)))
+        eps_pri = root_p * cfg.admm_eps_abs + cfg.admm_eps_rel * max(y_norm, z_norm)
+        eps_dual = root_p * cfg.admm_eps_abs + cfg.admm_eps_rel * dual_norm
+        ok = r_local <= eps_pri and s <= eps_dual and self._local_status == "solved"
+        self._count = self._count + 1 if ok else 0
+        self._streak = min(self._count, 1 + int(self._rx_streak.min())) if self._coupled else self._count
+        self._hist_r.append(r_copy)
+        self._hist_stop.append(r_local)
+
+    def _after_iteration(self, partner_stopped: bool) -> AdmmPacket:
+        if partner_stopped:
+            return self._stop("partner")
+        if self._stop_streak is not None and self._streak >= self._stop_streak:
+            return self._stop("streak")
+        if self._iter >= self.cfg.admm_max_iter:
+            return self._stop("max_iter")
+        self._solve_next()
+        return self._value_packet()
+
+    # ----------------------------------------------------------------- stopping and applying
+    def _stop(self, reason: StopReason) -> AdmmPacket:
+        """Declare the anchors (own values or z, 6.6.3) and send the final packet."""
+        self._stopping = True
+        self._stop_reason = reason
+        if self.variant == "one-exchange":
+            z_me, z_part = self._own.copy(), self._rx_own.copy()
+        else:
+            z_me, z_part = self._z_own.copy(), self._Z.copy()
+        self._decl = {p: (z_me, z_part[k]) for k, p in enumerate(self._coupled)}
+        return self._packet("final", z_me, {p: zp for p, (_, zp) in self._decl.items()}, {}, done=True)
+
+    def _finish(self) -> None:
+        me = self.rid
+        anchors: dict[int, tuple[F, F]] = {}
+        half = list(self._half)
+        for p in self._coupled:
+            d = self._done.get(p)
+            if d is not None and (d.round < self._round or (d.round == self._round and p < me)):
+                if d.for_me is None:
+                    half.append(p)
+                else:
+                    anchors[p] = (d.for_me, d.own)
+            else:
+                anchors[p] = self._decl[p]
+        applied: Applied = "own_copy" if self._local_status != "failed" else "zero"
+        u = self._own.copy() if applied == "own_copy" else np.zeros(2)
+        if self.cfg.admm_anchored and applied == "own_copy":
+            A, lo, hi, n_soft = anchored_constraints(self.problem, anchors, sorted(half), alpha=self.cfg.alpha_mps)
+            qp = LocalQp(np.full(2, 2.0), A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
+                         slack_weight=self.cfg.slack_weight, allow_slack=False)
+            sol = qp.solve(-2.0 * self.problem.u_nom)
+            if sol.status == "solved":
+                u, applied = sol.x.copy(), "anchored"
+        self._result = AdmmResult(
+            rid=me, u=u, iterations=self._iter, rounds=self._round,
+            primal_residual_local=self._hist_r[-1] if self._hist_r else 0.0, status=self._status(),
+            stop_reason=self._stop_reason, applied=applied, anchored=applied == "anchored",
+            half_split_partners=tuple(sorted(set(half))), local_status=self._local_status,
+            own_history=np.array(self._hist_own).reshape(-1, 2), residual_history=np.array(self._hist_r),
+            warm=self._carry_over())
+
+    def _carry_over(self) -> AdmmWarm:
+        c = self._coupled
+        if self.variant == "one-exchange":
+            vals = {self.rid: self._own.copy(), **{p: self._rx_own[k].copy() for k, p in enumerate(c)}}
+            return AdmmWarm(vals, {p: self._lam[k].copy() for k, p in enumerate(c)},
+                            {p: self._mu[k].copy() for k, p in enumerate(c)})
+        vals = {self.rid: self._z_own.copy(), **{p: self._Z[k].copy() for k, p in enumerate(c)}}
+        return AdmmWarm(vals, {p: self._W[k].copy() for k, p in enumerate(c)}, {self.rid: self._w_own.copy()})
+
+    def _status(self) -> AdmmStatus:
+        if self._local_status != "solved":
+            return "local_infeasible"
+        if self._count >= 1:
+            return "converged"
+        h = self._hist_stop
+        win = max(5, self.cfg.admm_max_iter // 5)
+        if len(h) >= 2 * win and min(h[-win:]) >= _STALL_GAIN * min(h[:-win]):
+            return "stalled"
+        return "max_iter"
+
+
+# --------------------------------------------------------------------------- synchronous harness
+@dataclass(frozen=True, eq=False)
+class SyncResult:
+    """Outcome of :func:`run_sync`: applied u (N,2), per-robot results, message rounds used, the most local
+    iterations any robot ran, the global primal residual r^k per iteration (k,), and the worst status."""
+
+    u: F
+    results: tuple[AdmmResult, ...]
+    rounds: int
+    iterations: int
+    residual: F
+    status: AdmmStatus
+
+    def warm(self) -> tuple[AdmmWarm, ...]:
+        """Every robot's carry-over for the next control step."""
+        return tuple(r.warm for r in self.results)
+
+    def trajectory(self) -> F:
+        """Own values u_i^(i) after every local solve, (K, N, 2); a robot that stopped early keeps its last."""
+        k = max(r.own_history.shape[0] for r in self.results)
+        out = np.empty((k, len(self.results), 2))
+        for i, r in enumerate(self.results):
+            h = r.own_history
+            out[: h.shape[0], i] = h
+            out[h.shape[0]:, i] = h[-1]
+        return out
+
+
+DropRule = Callable[[int, int, int], bool]
+Permutation = Callable[[int, int, list[int]], Sequence[int]]
+Observer = Callable[[int, Sequence[AdmmAgent]], None]
+
+
+def run_sync(cfg: ControlConfig, rows: RowSet, u_nom: F, *, variant: AdmmVariant | None = None,
+             warm: F | Sequence[AdmmWarm] | None = None, drop: DropRule | None = None,
+             stop_streak: int | None = None, max_iter: int | None = None, permute: Permutation | None = None,
+             observer: Observer | None = None, relaxation: float | None = None) -> SyncResult:
+    """Run one AdmmAgent per robot in lock-step rounds through the public API (the runtime's model).
+
+    u_nom (N,2). ``warm``: None (cold start from u_nom), an (N,2) array of initial copies / z, or one
+    :class:`AdmmWarm` per robot (e.g. the previous step's ``SyncResult.warm()``; values it lacks fall back
+    to u_nom). ``drop(sender, receiver, round)`` True loses that packet; ``permute(receiver, round,
+    senders)`` reorders a receiver's inbox; ``observer(round, agents)`` is called before each round is
+    delivered. ``variant`` and ``max_iter`` override the config.
+    """
+    over: dict[str, object] = {}
+    if variant is not None:
+        over["admm_variant"] = variant
+    if max_iter is not None:
+        over["admm_max_iter"] = max_iter
+    run_cfg = dataclasses.replace(cfg, **over) if over else cfg  # type: ignore[arg-type]
+    n = u_nom.shape[0]
+    problems = [LocalProblem.from_rows(i, rows, u_nom[i]) for i in range(n)]
+    starts: list[AdmmWarm] = []
+    for pb in problems:
+        ids = (pb.rid, *pb.partners)
+        if warm is None or isinstance(warm, np.ndarray):
+            src = u_nom if warm is None else warm
+            starts.append(AdmmWarm({v: src[v] for v in ids}))
+        else:
+            w = warm[pb.rid]
+            starts.append(AdmmWarm({v: w.values.get(v, u_nom[v]) for v in ids}, w.copy_duals, w.own_duals))
+    agents = [AdmmAgent(run_cfg, pb, st, stop_streak=stop_streak, relaxation=relaxation)
+              for pb, st in zip(problems, starts, strict=True)]
+    out: dict[int, AdmmPacket | None] = {i: a.start() for i, a in enumerate(agents)}
+    rnd = 1
+    while True:
+        if observer is not None:
+            observer(rnd, agents)
+        active = [i for i in range(n) if not agents[i].finished]
+        if not active:
+            break
+        nxt: dict[int, AdmmPacket | None] = {}
+        for r in active:
+            senders = [s for s in problems[r].partners
+                       if out.get(s) is not None and not (drop is not None and drop(s, r, rnd))]
+            if permute is not None:
+                senders = list(permute(r, rnd, senders))
+            inbox: dict[int, AdmmPacket] = {}
+            for s in senders:
+                pkt = out[s]
+                assert pkt is not None
+                inbox[s] = pkt
+            nxt[r] = agents[r].on_round(inbox)
+        out = nxt
+        rnd += 1
+    results = tuple(a.result() for a in agents)
+    k = max((res.residual_history.shape[0] for res in results), default=0)
+    sq = np.zeros(k)
+    for res in results:
+        h = res.residual_history
+        if h.shape[0]:
+            sq[: h.shape[0]] += h * h
+            sq[h.shape[0]:] += h[-1] * h[-1]
+    status: AdmmStatus = "converged"
+    for res in results:
+        if _STATUS_RANK[res.status] > _STATUS_RANK[status]:
+            status = res.status
+    return SyncResult(u=np.array([res.u for res in results]).reshape(n, 2), results=results, rounds=rnd - 1,
+                      iterations=max((res.iterations for res in results), default=0), residual=np.sqrt(sq),
+                      status=status)

@@ -1,0 +1,455 @@
+"""AgentCore: one robot's whole per-step logic as a pure, sans-IO state machine (ALGORITHMS.md 7).
+
+Theory of operation. The shell feeds events (:class:`ObsIn`, :class:`LinksIn`, neighbour messages
+:class:`BeaconIn`, :class:`TreeIn`, :class:`AdmmIn`, and :class:`Tick` with ``now_ns``) to
+:meth:`AgentCore.handle`, which returns effects (:class:`Publish` of a message, :class:`CommandOut`, and
+the next deadline :class:`WakeAt`). The core never reads a clock or a socket; it only uses its own
+measurement and what in-range neighbours send. One control step runs through four phases:
+
+1. ``beacon``: once the step's observation and radio links are in, estimate (raw or Kalman), compute the
+   nominal control and broadcast a beacon; wait for the beacons of all radio neighbours (or the round
+   deadline). Graph neighbours = heard robots with measured distance <= R_c.
+2. ``tree``: flooding rounds of :mod:`dmst` until this robot and all its neighbours are complete, or the
+   round budget is spent; the handshake picks the enforced incident edges (previous tree on fallback).
+3. ``admm``: C-ADMM (:mod:`admm`) over the robot's pair rows (S-LIN with every mutual neighbour, C-BOX with
+   enforced tree partners, O-LIN, 8-gon); a neighbour that does not list us back is handled by the
+   half-split row. Rounds end when all live partners' packets arrived or the deadline passed.
+4. ``done``: publish the command with the step's diagnostics; wait for the next observation.
+
+Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
+lockstep without faults no deadline ever fires, so the result is a deterministic function of the seed.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import barrier, problem
+from .admm import AdmmAgent, AdmmPacket, AdmmWarm, LocalProblem
+from .config import ControlConfig, MethodSpec
+from .dmst import NodeRecord, TreeProtocol, TreeRound
+from .estimator import Estimator, make_estimator
+from .tree import Edge, canonical
+
+F = NDArray[np.float64]
+Phase = Literal["idle", "beacon", "tree", "admm", "done"]
+
+
+# ----------------------------------------------------------------------------------------- events in
+@dataclass(frozen=True)
+class ObsIn:
+    step: int
+    x_meas: F
+    cov_meas: F
+    target: F
+    alive: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class LinksIn:
+    step: int
+    neighbors: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class BeaconIn:
+    sender: int
+    step: int
+    x_hat: F
+    cov: F
+    u_nom: F
+    group: int
+    tree_edges: tuple[Edge, ...]
+
+
+@dataclass(frozen=True)
+class TreeIn:
+    step: int
+    msg: TreeRound
+
+
+@dataclass(frozen=True)
+class AdmmIn:
+    step: int
+    packet: AdmmPacket
+
+
+@dataclass(frozen=True)
+class Tick:
+    now_ns: int
+
+
+@dataclass(frozen=True)
+class PeerLost:
+    rid: int
+
+
+Event = ObsIn | LinksIn | BeaconIn | TreeIn | AdmmIn | Tick | PeerLost
+
+
+# ------------------------------------------------------------------------------------------ effects
+@dataclass(frozen=True)
+class BeaconOut:
+    step: int
+    x_hat: F
+    cov: F
+    u_nom: F
+    group: int
+    tree_edges: tuple[Edge, ...]
+
+
+@dataclass(frozen=True)
+class Publish:
+    kind: Literal["beacon", "tree", "admm"]
+    step: int
+    body: BeaconOut | TreeRound | AdmmPacket
+
+
+@dataclass(frozen=True)
+class CommandOut:
+    step: int
+    u: F
+    u_nom: F
+    diag: dict[str, float]
+
+
+@dataclass(frozen=True)
+class WakeAt:
+    now_ns: int
+
+
+Effect = Publish | CommandOut | WakeAt
+
+
+@dataclass(frozen=True)
+class AgentTiming:
+    """Per-round deadline (ns) after which a phase proceeds with what arrived."""
+
+    round_timeout_ns: int = 2_000_000_000
+
+
+@dataclass
+class _StepState:
+    step: int
+    obs: ObsIn | None = None
+    links: LinksIn | None = None
+    phase: Phase = "idle"
+    deadline_ns: int = 0
+    x_hat: F | None = None
+    cov: F | None = None
+    u_nom: F | None = None
+    beacons: dict[int, BeaconIn] = field(default_factory=dict)
+    tree: TreeProtocol | None = None
+    tree_rounds: int = 0
+    enforced: tuple[Edge, ...] = ()
+    admm: AdmmAgent | None = None
+    admm_round: int = 0
+    timeouts: int = 0
+    half_split: int = 0
+
+
+class AgentCore:
+    """One robot. Construct once per run; feed events with :meth:`handle`."""
+
+    def __init__(self, rid: int, group: int, n_robots: int, cfg: ControlConfig, method: str = "dec-lct",
+                 timing: AgentTiming | None = None) -> None:
+        self.rid = rid
+        self.group = group
+        self.n = n_robots
+        self.cfg = cfg
+        self.spec = MethodSpec.for_method(method, cfg)
+        self.timing = timing or AgentTiming()
+        self.estimator: Estimator = make_estimator(cfg.estimator, cfg.dt_s, np.asarray(cfg.actuation_cov))
+        self.now_ns = 0
+        self.s: _StepState | None = None
+        self.prev_tree: tuple[Edge, ...] = ()
+        self.last_u: F | None = None
+        self.warm: AdmmWarm | None = None
+        self.lost: set[int] = set()
+        self.dropped_stale = 0
+        self._future: dict[int, list[Event]] = defaultdict(list)
+        self._tree_buf: dict[int, dict[int, TreeRound]] = defaultdict(dict)
+        self._admm_buf: dict[int, dict[int, AdmmPacket]] = defaultdict(dict)
+
+    # ----------------------------------------------------------------------------------- dispatch
+    def handle(self, ev: Event, now_ns: int | None = None) -> list[Effect]:
+        """Feed one event (with the shell's current time, if it has one); return the effects."""
+        if now_ns is not None:
+            self.now_ns = max(self.now_ns, now_ns)
+        if isinstance(ev, Tick):
+            self.now_ns = max(self.now_ns, ev.now_ns)
+            return self._advance()
+        if isinstance(ev, PeerLost):
+            self.lost.add(ev.rid)
+            return self._advance()
+        step = ev.step
+        cur = self.s.step if self.s is not None else -1
+        if step < cur or (step == cur and self.s is not None and self.s.phase == "done"
+                          and not isinstance(ev, ObsIn | LinksIn)):
+            self.dropped_stale += 1
+            return []
+        if step > cur:
+            if isinstance(ev, ObsIn | LinksIn) and (self.s is None or self.s.phase in ("done", "idle")):
+                self.s = _StepState(step)
+                self._tree_buf.clear()
+                self._admm_buf.clear()
+                pending = self._future.pop(step, [])
+                for k in [k for k in self._future if k < step]:
+                    self.dropped_stale += len(self._future.pop(k))
+                out = self._absorb(ev)
+                for p in pending:
+                    out += self._absorb(p)
+                return out + self._advance()
+            self._future[step].append(ev)
+            return []
+        return self._absorb(ev) + self._advance()
+
+    def _absorb(self, ev: Event) -> list[Effect]:
+        s = self.s
+        assert s is not None
+        if isinstance(ev, ObsIn):
+            s.obs = ev
+            self.lost = {r for r in self.lost if r not in ev.alive}
+        elif isinstance(ev, LinksIn):
+            s.links = ev
+        elif isinstance(ev, BeaconIn):
+            if s.links is None or ev.sender in s.links.neighbors:
+                s.beacons[ev.sender] = ev
+        elif isinstance(ev, TreeIn):
+            self._tree_buf[ev.msg.round][ev.msg.sender] = ev.msg
+        elif isinstance(ev, AdmmIn):
+            self._admm_buf[ev.packet.round][ev.packet.sender] = ev.packet
+        return []
+
+    # ------------------------------------------------------------------------------------ phases
+    def _advance(self) -> list[Effect]:
+        out: list[Effect] = []
+        s = self.s
+        while s is not None:
+            before = s.phase
+            if s.phase == "idle":
+                if s.obs is not None and s.links is not None:
+                    out += self._start_step(s)
+            elif s.phase == "beacon":
+                if self._beacons_in(s) or self._expired(s):
+                    out += self._start_tree(s)
+            elif s.phase == "tree":
+                out += self._tree_round(s)
+            elif s.phase == "admm":
+                out += self._admm_round(s)
+            if s.phase == before:
+                break
+        if s is not None and s.phase in ("beacon", "tree", "admm"):
+            out.append(WakeAt(s.deadline_ns))
+        return out
+
+    def _expired(self, s: _StepState) -> bool:
+        if self.now_ns >= s.deadline_ns:
+            s.timeouts += 1
+            return True
+        return False
+
+    def _arm(self, s: _StepState) -> None:
+        s.deadline_ns = self.now_ns + self.timing.round_timeout_ns
+
+    def _radio(self, s: _StepState) -> tuple[int, ...]:
+        assert s.links is not None and s.obs is not None
+        alive = set(s.obs.alive)
+        return tuple(j for j in s.links.neighbors if j != self.rid and j in alive and j not in self.lost)
+
+    def _start_step(self, s: _StepState) -> list[Effect]:
+        assert s.obs is not None
+        est = self.estimator.update(s.obs.x_meas, s.obs.cov_meas, self.last_u)
+        s.x_hat, s.cov = est.x_hat, est.cov
+        s.u_nom = problem.nominal_control(est.x_hat[None, :], s.obs.target[None, :], self.cfg)[0]
+        s.phase = "beacon"
+        self._arm(s)
+        if not self.spec.constrained:
+            return self._finish(s, s.u_nom, {})
+        beacon = BeaconOut(s.step, s.x_hat, s.cov, s.u_nom, self.group,
+                           tuple(e for e in self.prev_tree if self.rid in e))
+        return [Publish("beacon", s.step, beacon)]
+
+    def _beacons_in(self, s: _StepState) -> bool:
+        return all(j in s.beacons for j in self._radio(s))
+
+    def _arrays(self, s: _StepState) -> tuple[F, F, F]:
+        """Swarm-indexed arrays holding what this robot knows (own estimate and neighbours' beacons)."""
+        x = np.full((self.n, 2), np.nan)
+        c = np.full((self.n, 2, 2), np.nan)
+        u = np.full((self.n, 2), np.nan)
+        assert s.x_hat is not None and s.cov is not None and s.u_nom is not None
+        x[self.rid], c[self.rid], u[self.rid] = s.x_hat, s.cov, s.u_nom
+        for j, b in s.beacons.items():
+            x[j], c[j], u[j] = b.x_hat, b.cov, b.u_nom
+        return x, c, u
+
+    def _start_tree(self, s: _StepState) -> list[Effect]:
+        assert s.obs is not None
+        heard = sorted(j for j in s.beacons if j in self._radio(s))
+        x, c, u = self._arrays(s)
+        nbrs: list[int] = []
+        weights: list[float] = []
+        if heard:
+            pairs = [canonical(self.rid, j) for j in heard]
+            close = problem.candidate_edges(x, self.cfg.r_comm_m, pairs)
+            w = problem.edge_weights(self.cfg, self.spec, close, x, c, u)
+            for e in close:
+                nbrs.append(e[0] if e[1] == self.rid else e[1])
+            nbrs.sort()
+            weights = [w[canonical(self.rid, j)] for j in nbrs]
+        record = NodeRecord(self.rid, self.group, tuple(nbrs), tuple(weights))
+        live = frozenset(r for r in s.obs.alive if r not in self.lost)
+        s.tree = TreeProtocol(self.rid, record, live, self.prev_tree)
+        s.phase = "tree"
+        return self._tree_send(s)
+
+    def _tree_send(self, s: _StepState) -> list[Effect]:
+        assert s.tree is not None
+        self._arm(s)
+        if self.spec.tree != "lct":
+            return []
+        return [Publish("tree", s.step, s.tree.outgoing())]
+
+    def _tree_round(self, s: _StepState) -> list[Effect]:
+        proto = s.tree
+        assert proto is not None
+        if self.spec.tree != "lct":  # fixed structures: the first step's tree/graph, kept
+            return self._start_admm(s)
+        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+            return self._start_admm(s)
+        r = proto.round
+        got = {k: v for k, v in self._tree_buf.get(r, {}).items()}
+        needed = [j for j in proto.waiting_for() if j not in self.lost]
+        if not all(j in got for j in needed) and not self._expired(s):
+            return []
+        # late messages of earlier rounds still carry records: absorb the newest per sender
+        for rr in sorted(k for k in self._tree_buf if k < r):
+            for snd, m in self._tree_buf.pop(rr).items():
+                got.setdefault(snd, m)
+        self._tree_buf.pop(r, None)
+        proto.on_round(got)
+        s.tree_rounds += 1
+        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+            return self._start_admm(s)
+        return self._tree_send(s)
+
+    def _enforced_edges(self, s: _StepState) -> tuple[Edge, ...]:
+        proto = s.tree
+        assert proto is not None
+        if self.spec.tree == "lct":
+            return proto.enforced()
+        if s.step == 0 or not self.prev_tree:
+            if self.spec.tree == "fixed-graph":
+                return tuple(canonical(self.rid, j) for j in proto.neighbours)
+            # fixed-lct: the initial tree, from the first step's flooding
+            raise NotImplementedError("fixed-lct over agents: use --transport memory with the central planner")
+        return tuple(e for e in self.prev_tree if self.rid in e)
+
+    def _start_admm(self, s: _StepState) -> list[Effect]:
+        proto = s.tree
+        assert proto is not None and s.u_nom is not None
+        s.enforced = self._enforced_edges(s)
+        x, c, u = self._arrays(s)
+        mutual = [j for j in proto.neighbours
+                  if (rec := proto.records.get(j)) is not None and self.rid in rec.nbrs and j not in self.lost]
+        one_sided = [j for j in proto.neighbours if j not in mutual]
+        tree_partners = [e[0] if e[1] == self.rid else e[1] for e in s.enforced]
+        tree_partners = [j for j in tree_partners if not np.isnan(x[j, 0]) and j not in self.lost]
+        conn = [canonical(self.rid, j) for j in sorted(tree_partners)]
+        safety = [canonical(self.rid, j) for j in sorted(mutual)]
+        rows = problem.build_rows(self.cfg, self.spec, x, c, safety, conn, robots=[self.rid])
+        rows = self._with_half_split(s, rows, x, c, one_sided)
+        local = LocalProblem.from_rows(self.rid, rows, s.u_nom)
+        stop = proto.diameter() + 2
+        # copies start at the partners' nominal controls, or at last step's values where we have them
+        values = {j: u[j] for j in local.partners}
+        values[self.rid] = s.u_nom
+        if self.warm is not None:
+            values.update({k: v for k, v in self.warm.values.items() if k in values})
+        s.admm = AdmmAgent(self.cfg, local, AdmmWarm(values=values), stop_streak=stop)
+        s.phase = "admm"
+        s.admm_round = 0
+        self._arm(s)
+        first = s.admm.start()
+        if first is None:
+            return self._admm_done(s)
+        s.admm_round = first.round
+        return [Publish("admm", s.step, first)]
+
+    def _with_half_split(self, s: _StepState, rows: problem.RowSet, x: F, c: F,
+                         one_sided: list[int]) -> problem.RowSet:
+        """Neighbours that did not hear us: their safety rows enter as our half of the split (3.5)."""
+        if not one_sided:
+            return rows
+        pairs = [canonical(self.rid, j) for j in sorted(one_sided)]
+        pi, _, ai, aj, b, _ = problem.build_pair_rows(self.cfg, self.spec, x, c, pairs, [])
+        own_a = np.where((pi == self.rid)[:, None], ai, aj)
+        (a_h, b_h), _ = barrier.half_split(own_a, own_a, b)
+        s.half_split += len(pairs)
+        return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
+                              np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
+                              np.concatenate([rows.sa, a_h]), np.concatenate([rows.sb, b_h]))
+
+    def _admm_round(self, s: _StepState) -> list[Effect]:
+        agent = s.admm
+        assert agent is not None
+        if agent.finished:
+            return self._admm_done(s)
+        r = s.admm_round
+        got = self._admm_buf.get(r, {})
+        needed = [j for j in agent.waiting_for() if j not in self.lost]
+        if not all(j in got for j in needed) and not self._expired(s):
+            return []
+        packets = dict(self._admm_buf.pop(r, {}))
+        for k in [k for k in self._admm_buf if k < r]:
+            self._admm_buf.pop(k)
+        nxt = agent.on_round(packets)
+        if nxt is not None:
+            s.admm_round = nxt.round
+        self._arm(s)
+        if nxt is None or agent.finished:
+            out: list[Effect] = [] if nxt is None else [Publish("admm", s.step, nxt)]
+            return out + self._admm_done(s)
+        return [Publish("admm", s.step, nxt)]
+
+    def _admm_done(self, s: _StepState) -> list[Effect]:
+        agent = s.admm
+        assert agent is not None
+        res = agent.result()
+        self.warm = res.warm
+        self.prev_tree = s.enforced
+        diag = {
+            "admm_iterations": float(res.iterations),
+            "admm_rounds": float(res.rounds),
+            "admm_residual": float(res.primal_residual_local),
+            "admm_status": float(["converged", "max_iter", "stalled", "local_infeasible"].index(res.status)),
+            "tree_rounds": float(s.tree_rounds),
+            "tree_fallback": float(s.tree is not None and s.tree.tree_status() != "ok"),
+            "tree_edges_incident": float(len(s.enforced)),
+            "half_split_partners": float(len(res.half_split_partners) + s.half_split),
+            "anchored": float(res.applied == "anchored"),
+            "infeasible": float(res.status == "local_infeasible"),
+            "timeouts": float(s.timeouts),
+            "stale_dropped": float(self.dropped_stale),
+        }
+        return self._finish(s, res.u, diag)
+
+    def _finish(self, s: _StepState, u: F, diag: dict[str, float]) -> list[Effect]:
+        assert s.u_nom is not None
+        s.phase = "done"
+        self.last_u = np.asarray(u, dtype=np.float64)
+        return [CommandOut(s.step, self.last_u, s.u_nom, diag)]
+
+    # -------------------------------------------------------------------------------- inspection
+    @property
+    def phase(self) -> Phase:
+        return "idle" if self.s is None else self.s.phase
+
+    def enforced_tree(self) -> tuple[Edge, ...]:
+        return self.prev_tree

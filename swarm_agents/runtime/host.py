@@ -1,0 +1,218 @@
+"""AgentHost: runs one or more AgentCores over one transport (one process, ``--agents-per-process P``).
+
+The shell does four things (STYLE.md): decode, step the core, encode, publish. It subscribes once per
+message kind with a wildcard, decodes every sample once, and routes agent-to-agent messages to the local
+robots that are within radio range of the sender at that step (the sim publishes the links; on real robots
+the filter is off and whatever arrives came over the radio). A message of a step whose links a robot has
+not received yet is held until they arrive. Invalid input is counted per reason and dropped, never passed
+on. Deadlines requested by a core (``WakeAt``) are served from the loop clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from swarm_agents.core import agent as core
+from transport import codec, keyexpr
+from transport import messages as wire
+from transport.base import QoS, Sample, Subscription, Transport
+from transport.droplog import DropLog
+
+from . import wire as conv
+
+log = logging.getLogger("swarm_agents.host")
+
+_KINDS = ("obs", "links", "beacon", "tree", "admm")
+_STEP_WINDOW = 2  # accept messages up to this many steps ahead of a robot's current step
+
+
+@dataclass
+class HostStats:
+    steps_done: dict[int, int] = field(default_factory=dict)
+    published: int = 0
+    received: int = 0
+    busy_s: float = 0.0
+
+
+class AgentHost:
+    """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``."""
+
+    def __init__(self, cores: Sequence[core.AgentCore], transport: Transport, ns: str,
+                 radio_filter: bool = True) -> None:
+        self.cores = {c.rid: c for c in cores}
+        self.transport = transport
+        self.ns = ns
+        self.radio_filter = radio_filter
+        self.drops = DropLog(f"agents{sorted(self.cores)[:3]}")
+        self.stats = HostStats()
+        self._links: dict[int, tuple[int, frozenset[int]]] = {}
+        self._held: dict[tuple[int, int], list[core.Event]] = defaultdict(list)
+        self._deadline: dict[int, int] = {}
+        self._inbox: asyncio.Queue[tuple[str, Sample]] = asyncio.Queue()
+        self._subs: list[Subscription] = []
+        self._pumps: list[asyncio.Task[None]] = []
+        self._stop = asyncio.Event()
+        self._tokens: list[object] = []
+        self._pending: list[tuple[int, core.Event]] = []
+
+    async def start(self) -> None:
+        subs = {
+            "obs": keyexpr.all_obs(self.ns), "links": keyexpr.all_links(self.ns),
+            "beacon": keyexpr.all_beacons(self.ns), "tree": keyexpr.all_trees(self.ns),
+            "admm": keyexpr.all_admm(self.ns),
+        }
+        for kind, expr in subs.items():
+            sub = await self.transport.subscribe(expr)
+            self._subs.append(sub)
+            self._pumps.append(asyncio.create_task(self._pump(kind, sub)))
+        for rid in self.cores:
+            self._tokens.append(await self.transport.declare_token(keyexpr.alive(self.ns, rid)))
+
+    async def _pump(self, kind: str, sub: Subscription) -> None:
+        with contextlib.suppress(Exception):
+            while True:
+                s = await sub.get()
+                self._inbox.put_nowait((kind, s))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def close(self) -> None:
+        for t in self._pumps:
+            t.cancel()
+        for s in self._subs:
+            s.close()
+        for tok in self._tokens:
+            undeclare = getattr(tok, "undeclare", None)
+            if callable(undeclare):
+                undeclare()
+
+    def _now_ns(self) -> int:
+        return int(asyncio.get_running_loop().time() * 1e9)
+
+    async def run(self, steps: int | None = None) -> None:
+        """Serve until every local robot finished ``steps`` steps (or :meth:`stop`)."""
+        loop = asyncio.get_running_loop()
+        while not self._stop.is_set():
+            if steps is not None and all(self.stats.steps_done.get(r, -1) >= steps - 1 for r in self.cores):
+                return
+            timeout = None
+            if self._deadline:
+                timeout = max(0.0, min(self._deadline.values()) / 1e9 - loop.time())
+            try:
+                kind, sample = await asyncio.wait_for(self._inbox.get(), timeout)
+            except TimeoutError:
+                kind, sample = "", None
+            t0 = time.perf_counter()
+            now = self._now_ns()
+            if sample is not None:
+                self._on_sample(kind, sample, now)
+                while not self._inbox.empty():
+                    k2, s2 = self._inbox.get_nowait()
+                    self._on_sample(k2, s2, now)
+            for rid, dl in list(self._deadline.items()):
+                if dl <= self._now_ns():
+                    del self._deadline[rid]
+                    await self._feed(rid, core.Tick(self._now_ns()))
+            await self._flush()
+            self.stats.busy_s += time.perf_counter() - t0
+
+    # --------------------------------------------------------------------------------- receiving
+    def _on_sample(self, kind: str, sample: Sample, now: int) -> None:
+        self.stats.received += 1
+        rid = keyexpr.parse_rid(sample.key, kind)  # type: ignore[arg-type]
+        if rid is None:
+            self.drops.drop(sample.key, "bad_key")
+            return
+        expected: type[wire.Message] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
+                                        "tree": wire.TreeMsg, "admm": wire.AdmmMsg}[kind]
+        try:
+            msg = codec.decode(sample.payload, expected, key_rid=rid)
+        except codec.DecodeError as exc:
+            self.drops.drop(sample.key, exc.reason, str(exc))
+            return
+        if isinstance(msg, wire.Observation | wire.Links):
+            if rid in self.cores:
+                ev: core.Event = conv.obs_from_wire(msg) if isinstance(msg, wire.Observation) \
+                    else conv.links_from_wire(msg)
+                if isinstance(msg, wire.Links):
+                    self._links[rid] = (msg.step, frozenset(msg.neighbors))
+                self._pending.append((rid, ev))
+                if isinstance(msg, wire.Links):
+                    for old in [k for k in self._held if k[0] == rid and k[1] < msg.step]:
+                        del self._held[old]
+                    for held in self._held.pop((rid, msg.step), []):
+                        if not self.radio_filter or _sender(held) in msg.neighbors:
+                            self._pending.append((rid, held))
+            return
+        if isinstance(msg, wire.Beacon):
+            ev = conv.beacon_from_wire(msg)
+        elif isinstance(msg, wire.TreeMsg):
+            ev = conv.tree_from_wire(msg)
+        else:
+            assert isinstance(msg, wire.AdmmMsg)
+            try:
+                ev = conv.admm_from_wire(msg)
+            except conv.BadPhase:
+                self.drops.drop(sample.key, "bad_phase", msg.phase)
+                return
+        step = msg.step
+        for r in self.cores:
+            if r == rid:
+                continue
+            known = self._links.get(r)
+            if known is None or known[0] < step:
+                if known is None or step - known[0] <= _STEP_WINDOW:
+                    self._held[(r, step)].append(ev)
+                continue
+            if known[0] > step:
+                continue  # old step: the robot moved on
+            if not self.radio_filter or rid in known[1]:
+                self._pending.append((r, ev))
+
+    async def _flush(self) -> None:
+        pend, self._pending = self._pending, []
+        for rid, ev in pend:
+            await self._feed(rid, ev)
+
+    async def _feed(self, rid: int, ev: core.Event) -> None:
+        effects = self.cores[rid].handle(ev, self._now_ns())
+        await self._execute(rid, effects)
+
+    # ----------------------------------------------------------------------------------- sending
+    async def _execute(self, rid: int, effects: list[core.Effect]) -> None:
+        for eff in effects:
+            if isinstance(eff, core.WakeAt):
+                self._deadline[rid] = eff.now_ns
+            elif isinstance(eff, core.CommandOut):
+                self._deadline.pop(rid, None)
+                edges = self.cores[rid].enforced_tree()
+                msg: wire.Message = conv.command_to_wire(rid, eff, edges)
+                await self.transport.publish(keyexpr.cmd(self.ns, rid), codec.encode(msg), QoS.PROTOCOL)
+                self.stats.steps_done[rid] = eff.step
+                self.stats.published += 1
+            elif isinstance(eff, core.Publish):
+                if isinstance(eff.body, core.BeaconOut):
+                    msg, key = conv.beacon_to_wire(rid, eff.body), keyexpr.beacon(self.ns, rid)
+                elif eff.kind == "tree":
+                    msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)  # type: ignore[arg-type]
+                else:
+                    msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
+                await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
+                self.stats.published += 1
+
+
+def _sender(ev: core.Event) -> int:
+    if isinstance(ev, core.TreeIn):
+        return ev.msg.sender
+    if isinstance(ev, core.AdmmIn):
+        return ev.packet.sender
+    if isinstance(ev, core.BeaconIn):
+        return ev.sender
+    return -1

@@ -1,0 +1,112 @@
+"""The central planner as a node on the bus: every observation in, every command out (centralised methods).
+
+It keeps one estimator per robot (the same raw or Kalman filter a robot would run) and calls
+:class:`swarm_agents.core.central.CentralPlanner` once all live robots' observation and links of a step are
+in. It is the reference the agents are graded against and the home of the baselines.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Sequence
+
+import numpy as np
+
+from swarm_agents.core.central import CentralPlanner
+from swarm_agents.core.config import ControlConfig
+from swarm_agents.core.estimator import Estimator, make_estimator
+from transport import codec, keyexpr
+from transport import messages as wire
+from transport.base import QoS, Subscription, Transport
+from transport.droplog import DropLog
+
+
+class PlannerNode:
+    """Solves ``method`` for all ``n`` robots each step over ``transport``."""
+
+    def __init__(self, cfg: ControlConfig, method: str, groups: Sequence[int], transport: Transport,
+                 ns: str) -> None:
+        self.cfg = cfg
+        self.n = len(groups)
+        self.planner = CentralPlanner(cfg, method, groups)
+        self.transport = transport
+        self.ns = ns
+        self.drops = DropLog("planner")
+        self.estimators: list[Estimator] = [make_estimator(cfg.estimator, cfg.dt_s, np.asarray(cfg.actuation_cov))
+                                            for _ in range(self.n)]
+        self.last_u: list[np.ndarray | None] = [None] * self.n
+        self._subs: list[Subscription] = []
+
+    async def start(self) -> None:
+        """Subscribe (before the sim publishes its first step)."""
+        self._subs = [await self.transport.subscribe(keyexpr.all_obs(self.ns)),
+                      await self.transport.subscribe(keyexpr.all_links(self.ns))]
+
+    async def run(self, steps: int) -> None:
+        if not self._subs:
+            await self.start()
+        obs_sub, links_sub = self._subs
+        queue: asyncio.Queue[tuple[str, object]] = asyncio.Queue()
+
+        async def pump(kind: str, sub: Subscription) -> None:
+            with contextlib.suppress(Exception):
+                while True:
+                    queue.put_nowait((kind, await sub.get()))
+
+        pumps = [asyncio.create_task(pump("obs", obs_sub)), asyncio.create_task(pump("links", links_sub))]
+        try:
+            obs: dict[int, dict[int, wire.Observation]] = {}
+            links: dict[int, dict[int, wire.Links]] = {}
+            for k in range(steps):
+                while True:
+                    cur_obs = obs.get(k, {})
+                    alive = next(iter(cur_obs.values())).alive if cur_obs else None
+                    if alive is not None and all(r in cur_obs for r in alive) and \
+                            all(r in links.get(k, {}) for r in alive):
+                        break
+                    kind, sample = await queue.get()
+                    self._absorb(kind, sample, k, obs, links)
+                await self._plan(k, obs.pop(k), links.pop(k))
+        finally:
+            for p in pumps:
+                p.cancel()
+            for s in self._subs:
+                s.close()
+
+    def _absorb(self, kind: str, sample: object, k: int, obs: dict[int, dict[int, wire.Observation]],
+                links: dict[int, dict[int, wire.Links]]) -> None:
+        from transport.base import Sample
+
+        assert isinstance(sample, Sample)
+        rid = keyexpr.parse_rid(sample.key, "obs" if kind == "obs" else "links")
+        try:
+            if kind == "obs":
+                m = codec.decode(sample.payload, wire.Observation, key_rid=rid, step_window=(k, k + 2))
+                obs.setdefault(m.step, {})[m.rid] = m
+            else:
+                ln = codec.decode(sample.payload, wire.Links, key_rid=rid, step_window=(k, k + 2))
+                links.setdefault(ln.step, {})[ln.rid] = ln
+        except codec.DecodeError as exc:
+            self.drops.drop(sample.key, exc.reason, str(exc))
+
+    async def _plan(self, k: int, obs: dict[int, wire.Observation], links: dict[int, wire.Links]) -> None:
+        n = self.n
+        alive = sorted(obs)
+        x = np.zeros((n, 2))
+        cov = np.tile(np.eye(2), (n, 1, 1))
+        tgt = np.zeros((n, 2))
+        for r in alive:
+            o = obs[r]
+            est = self.estimators[r].update(np.asarray(o.x_hat), np.asarray(o.cov), self.last_u[r])
+            x[r], cov[r], tgt[r] = est.x_hat, est.cov, np.asarray(o.target)
+        edges = {(min(r, j), max(r, j)) for r, ln in links.items() for j in ln.neighbors}
+        plan = self.planner.plan(x, cov, tgt, sorted(edges), live=alive)
+        infeasible = plan.qp_status not in (None, "optimal")
+        for r in alive:
+            self.last_u[r] = plan.u[r].copy()
+            incident = tuple(e for e in plan.tree if r in e)
+            cmd = wire.Command(rid=r, step=k, u=plan.u[r], u_nom=plan.u_nom[r],
+                               diag={"infeasible": int(infeasible), "tree_fallback": int(plan.tree_fallback),
+                                     "tree_edges_total": len(plan.tree)}, edges=incident)
+            await self.transport.publish(keyexpr.cmd(self.ns, r), codec.encode(cmd), QoS.PROTOCOL)

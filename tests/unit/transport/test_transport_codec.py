@@ -1,0 +1,429 @@
+"""Codec and wire messages: bit-exact round trips of every message type; the decoder turns every malformed
+payload (random bytes, random msgpack, mutated valid messages, each specific defect) into ``DecodeError``."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from transport import codec
+from transport.codec import DecodeError, decode, encode, peek_step
+from transport.messages import (
+    MAX_ROBOTS,
+    MESSAGE_TYPES,
+    REASONS,
+    AdmmMsg,
+    AgentTelemetry,
+    Beacon,
+    Command,
+    Control,
+    InvalidMessage,
+    Links,
+    Message,
+    NodeRecord,
+    Observation,
+    StepTelemetry,
+    TreeMsg,
+    from_wire_mat,
+    from_wire_vec,
+    to_wire_mat,
+    to_wire_vec,
+)
+
+# ---------------------------------------------------------------------------------------------- strategies
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+ids = st.integers(0, 2**63 - 1)
+small_ids = st.integers(0, 10_000)
+steps = st.integers(0, 2**63 - 1)
+vec2 = st.tuples(finite, finite).map(lambda v: np.array(v, dtype=np.float64))
+names = st.text(min_size=1, max_size=20)
+
+
+@st.composite
+def covariances(draw: st.DrawFn) -> np.ndarray:
+    bounded = st.floats(-1e3, 1e3, allow_nan=False)
+    lower = np.array([[draw(bounded), 0.0], [draw(bounded), draw(bounded)]])
+    return lower @ lower.T  # symmetric (bit-exact) and positive semidefinite
+
+
+def id_lists(max_size: int = 12) -> st.SearchStrategy[list[int]]:
+    return st.lists(small_ids, unique=True, max_size=max_size)
+
+
+edges = st.lists(st.tuples(small_ids, small_ids).filter(lambda e: e[0] != e[1]), max_size=10)
+diags = st.dictionaries(names, finite | st.integers(-(2**63), 2**63 - 1), max_size=8)
+scalars = st.booleans() | st.integers(-(2**63), 2**63 - 1) | finite | st.text(max_size=30)
+bodies = st.dictionaries(names, scalars | st.lists(scalars, max_size=5).map(tuple), max_size=6)
+
+
+@st.composite
+def node_records(draw: st.DrawFn) -> NodeRecord:
+    nbrs = draw(id_lists(6))
+    weights = draw(st.lists(finite, min_size=len(nbrs), max_size=len(nbrs)))
+    return NodeRecord(draw(small_ids), tuple(nbrs), tuple(weights), draw(small_ids))
+
+
+@st.composite
+def step_telemetry(draw: st.DrawFn) -> StepTelemetry:
+    n = draw(st.integers(0, 6))
+    rows = st.lists(st.tuples(finite, finite), min_size=n, max_size=n).map(
+        lambda r: np.array(r, dtype=np.float64).reshape(n, 2)
+    )
+    node = st.integers(0, max(n - 1, 0))
+    pairs = st.lists(st.tuples(node, node).filter(lambda e: e[0] != e[1]), max_size=8) if n >= 2 else st.just([])
+    return StepTelemetry(
+        draw(steps),
+        draw(rows),
+        draw(rows),
+        draw(st.lists(small_ids, min_size=n, max_size=n)),
+        draw(pairs),
+        draw(rows),
+        draw(st.dictionaries(names, finite, max_size=6)),
+        draw(st.text(max_size=64)),
+    )
+
+
+messages: st.SearchStrategy[Message] = st.one_of(
+    st.builds(Observation, ids, steps, vec2, covariances(), vec2, st.integers(1, MAX_ROBOTS), id_lists()),
+    st.builds(Links, ids, steps, id_lists()),
+    st.builds(Beacon, ids, steps, vec2, covariances(), vec2, small_ids, edges),
+    st.builds(
+        TreeMsg,
+        ids,
+        steps,
+        st.integers(0, 1000),
+        st.lists(node_records(), max_size=5, unique_by=lambda r: r.node),
+        edges,
+        st.booleans(),
+        id_lists(),
+    ),
+    st.builds(
+        AdmmMsg,
+        ids,
+        steps,
+        st.integers(0, 10_000),
+        vec2,
+        st.dictionaries(small_ids, vec2, max_size=6),
+        st.dictionaries(small_ids, vec2, max_size=6),
+        st.integers(0, 100),
+        st.booleans(),
+        st.integers(0, 1000),
+        st.sampled_from(["exchange", "copies", "consensus", "final"]),
+    ),
+    st.builds(Command, ids, steps, vec2, vec2, diags, edges),
+    step_telemetry(),
+    st.builds(AgentTelemetry, ids, steps, diags),
+    st.builds(Control, names, bodies),
+)
+
+msgpack_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=10)
+    | st.binary(max_size=10),
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    max_leaves=16,
+)
+
+
+def _array_bits(msg: Message) -> list[bytes]:
+    """The raw bytes of every float array inside ``msg`` (bit-exactness, -0.0 included)."""
+    out: list[bytes] = []
+    for value in msg.__dict__.values():
+        if isinstance(value, np.ndarray):
+            out.append(value.tobytes())
+        elif isinstance(value, dict):
+            out.extend(v.tobytes() for v in value.values() if isinstance(v, np.ndarray))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- round trips
+
+
+@settings(max_examples=300)
+@given(messages)
+def test_every_message_round_trips_bit_exactly(msg: Message) -> None:
+    payload = encode(msg)
+    back = decode(payload)
+    assert type(back) is type(msg)
+    assert back == msg
+    assert _array_bits(back) == _array_bits(msg)
+    assert encode(back) == payload
+    assert decode(payload, type(msg)) == msg
+
+
+def test_every_message_type_is_covered_by_the_strategy() -> None:
+    assert set(MESSAGE_TYPES) == {
+        "obs",
+        "links",
+        "beacon",
+        "tree",
+        "admm",
+        "cmd",
+        "telemetry_step",
+        "telemetry_agent",
+        "ctl",
+    }
+
+
+def test_float64_values_survive_exactly() -> None:
+    tricky = [0.1, -0.0, 5e-324, 1.7976931348623157e308, 1 / 3, -2.5e-310]
+    for a, b in itertools.pairwise(tricky):
+        msg = Command(1, 2, [a, b], [b, a])
+        back = decode(encode(msg), Command)
+        assert back.u.tobytes() == np.array([a, b]).tobytes()
+        assert back.u.dtype == np.float64 and not back.u.flags.writeable
+
+
+def test_decoded_arrays_have_documented_types_and_shapes() -> None:
+    obs = decode(encode(Observation(1, 2, [1, 2], [[1, 0], [0, 1]], [3, 4], 3, [0, 1])), Observation)
+    assert obs.x_hat.shape == (2,) and obs.cov.shape == (2, 2) and obs.x_hat.dtype == np.float64
+    assert obs.alive == (0, 1)
+    admm = decode(encode(AdmmMsg(1, 2, 3, [0, 0], {4: [1, 2]})), AdmmMsg)
+    assert list(admm.copies) == [4] and admm.copies[4].tolist() == [1.0, 2.0] and dict(admm.aux) == {}
+    tel = decode(encode(StepTelemetry(0, np.zeros((3, 2)), np.zeros((3, 2)), [0, 0, 1], [(0, 1)], np.ones((3, 2)))))
+    assert isinstance(tel, StepTelemetry) and tel.truth.shape == (3, 2) and tel.edges == ((0, 1),)
+    ctl = decode(encode(Control("faults", {"partitions": ["0,1|2@1-3"], "drop": 0.1, "on": True})), Control)
+    assert ctl.body == {"partitions": ("0,1|2@1-3",), "drop": 0.1, "on": True}
+    diag = decode(encode(Command(0, 0, [0, 0], [0, 0], {"iters": 3, "residual": 1e-4})), Command).diag
+    assert diag == {"iters": 3, "residual": 1e-4} and type(diag["iters"]) is int
+
+
+def test_array_wire_helpers() -> None:
+    assert to_wire_vec(np.array([1.5, -2.0])) == [1.5, -2.0]
+    assert to_wire_mat([[1, 2], [3, 4]]) == [[1.0, 2.0], [3.0, 4.0]]
+    assert from_wire_vec([1, 2.5]).tolist() == [1.0, 2.5]
+    assert from_wire_mat([[1, 2]], cols=2).shape == (1, 2)
+    with pytest.raises(InvalidMessage):
+        from_wire_vec([1.0, float("nan")])
+
+
+# ---------------------------------------------------------------------------------------------- fuzzing
+
+
+def _decode_or_reason(payload: bytes, **kwargs: Any) -> str | None:
+    try:
+        decode(payload, **kwargs)
+    except DecodeError as exc:
+        assert exc.reason in REASONS
+        return exc.reason
+    return None
+
+
+@settings(max_examples=500)
+@given(st.binary(max_size=600))
+def test_random_bytes_only_ever_raise_decode_error(payload: bytes) -> None:
+    _decode_or_reason(payload)
+    assert peek_step(payload) is None or isinstance(peek_step(payload), int)
+
+
+@settings(max_examples=300)
+@given(msgpack_values)
+def test_random_msgpack_only_ever_raises_decode_error(value: object) -> None:
+    _decode_or_reason(msgpack.packb(value, use_bin_type=True))
+
+
+@settings(max_examples=300)
+@given(messages, st.data())
+def test_mutated_valid_messages_only_ever_raise_decode_error(msg: Message, data: st.DataObject) -> None:
+    """Replace one value anywhere in a valid message's wire form (a field, a row, an entry) with random msgpack."""
+    wire: dict[str, Any] = {"type": msg.TYPE, "v": msg.VERSION, **msg.to_wire()}
+    container: dict[str, Any] | list[Any] = wire
+    while True:
+        slot: Any = data.draw(
+            st.sampled_from(sorted(container)) if isinstance(container, dict) else st.integers(0, len(container) - 1)
+        )
+        inner = container[slot]
+        if isinstance(inner, dict | list) and inner and data.draw(st.booleans()):
+            container = inner
+            continue
+        container[slot] = data.draw(msgpack_values)
+        break
+    _decode_or_reason(msgpack.packb(wire, use_bin_type=True), key_rid=data.draw(st.none() | small_ids))
+
+
+# ---------------------------------------------------------------------------------------------- rejections
+
+
+def _obs_wire() -> dict[str, Any]:
+    msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4, [0, 1, 2, 3])
+    return {"type": "obs", "v": 1, **msg.to_wire()}
+
+
+def _set(field: str, value: object) -> Callable[[dict[str, Any]], None]:
+    def mutate(wire: dict[str, Any]) -> None:
+        wire[field] = value
+
+    return mutate
+
+
+def _delete(field: str) -> Callable[[dict[str, Any]], None]:
+    def mutate(wire: dict[str, Any]) -> None:
+        del wire[field]
+
+    return mutate
+
+
+@pytest.mark.parametrize(
+    ("mutate", "reason"),
+    [
+        (_set("x_hat", [float("nan"), 0.0]), "not_finite"),
+        (_set("x_hat", [1.0, float("inf")]), "not_finite"),
+        (_set("cov", [[1.0, float("-inf")], [0.0, 1.0]]), "not_finite"),
+        (_set("x_hat", [1.0, 2.0, 3.0]), "bad_shape"),
+        (_set("x_hat", [1.0]), "bad_shape"),
+        (_set("cov", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), "bad_shape"),
+        (_set("cov", [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), "bad_shape"),
+        (_set("x_hat", list(range(100))), "out_of_range"),
+        (_set("cov", [[1.0, 0.0]]), "bad_shape"),
+        (_set("cov", [1.0, 0.0, 0.0, 1.0]), "bad_type"),
+        (_set("cov", [[1.0, 0.3], [0.0, 1.0]]), "not_symmetric"),
+        (_set("cov", [[1.0, 2.0], [2.0, 1.0]]), "not_psd"),
+        (_set("cov", [[-1.0, 0.0], [0.0, 1.0]]), "not_psd"),
+        (_set("rid", True), "bad_type"),
+        (_set("step", False), "bad_type"),
+        (_set("n_robots", True), "bad_type"),
+        (_set("x_hat", [True, 1.0]), "bad_type"),
+        (_set("rid", 1.0), "bad_type"),
+        (_set("rid", "3"), "bad_type"),
+        (_set("rid", -1), "out_of_range"),
+        (_set("step", 2**64 - 1), "out_of_range"),
+        (_set("n_robots", 0), "out_of_range"),
+        (_set("alive", [0, 1, 1]), "duplicate_id"),
+        (_set("alive", list(range(MAX_ROBOTS + 1))), "out_of_range"),
+        (_set("alive", list(range(70_000))), "not_msgpack"),
+        (_set("alive", "0,1"), "bad_type"),
+        (_set("x_hat", b"\x00" * 16), "bad_type"),
+        (_delete("target"), "missing_field"),
+        (_set("extra", 1), "unknown_field"),
+        (_set("v", 2), "bad_version"),
+        (_set("v", "1"), "bad_version"),
+        (_set("v", True), "bad_version"),
+        (_delete("v"), "bad_version"),
+        (_set("type", "teleport"), "unknown_type"),
+        (_delete("type"), "unknown_type"),
+    ],
+)
+def test_specific_defects_are_rejected_with_their_reason(mutate: Callable[[dict[str, Any]], None], reason: str) -> None:
+    wire = _obs_wire()
+    mutate(wire)
+    assert _decode_or_reason(msgpack.packb(wire, use_bin_type=True)) == reason
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"", "not_msgpack"),
+        (b"\xc1", "not_msgpack"),
+        (msgpack.packb({"type": "obs"}) + b"\x00", "not_msgpack"),
+        (b"\x91" * 5000, "not_msgpack"),
+        (msgpack.packb([1, 2, 3]), "not_a_map"),
+        (msgpack.packb({1: 2}), "not_msgpack"),
+        (msgpack.packb("obs"), "not_a_map"),
+    ],
+)
+def test_envelope_defects_are_rejected(payload: bytes, reason: str) -> None:
+    assert _decode_or_reason(payload) == reason
+
+
+def test_context_checks_sender_step_type_and_size() -> None:
+    payload = encode(Links(rid=4, step=20, neighbors=(1, 2)))
+    assert decode(payload, Links, key_rid=4, step_window=(20, 20)).rid == 4
+    assert _decode_or_reason(payload, key_rid=5) == "sender_mismatch"
+    assert _decode_or_reason(payload, step_window=(21, 30)) == "stale_step"
+    assert _decode_or_reason(payload, step_window=(0, 19)) == "stale_step"
+    assert _decode_or_reason(payload, expected_type=Command) == "unexpected_type"
+    assert _decode_or_reason(payload, max_bytes=len(payload) - 1) == "too_large"
+    control = encode(Control("stop"))
+    assert _decode_or_reason(control, key_rid=0) == "sender_mismatch"  # no sender: fails closed
+    assert _decode_or_reason(control, step_window=(0, 10)) == "stale_step"  # no step: fails closed
+    assert decode(bytearray(payload)) == decode(memoryview(payload))
+
+
+@pytest.mark.parametrize(
+    ("build", "reason"),
+    [
+        (lambda: NodeRecord(1, (2, 3), (1.0,)), "bad_shape"),
+        (lambda: NodeRecord(1, (2, 2), (1.0, 1.0)), "duplicate_id"),
+        (lambda: NodeRecord(1, (2,), (float("nan"),)), "not_finite"),
+        (lambda: TreeMsg(1, 0, 0, (NodeRecord(1, (), ()), NodeRecord(1, (), ())), (), False), "duplicate_id"),
+        (lambda: TreeMsg(1, 0, 0, ((1, (), ()),), (), False), "bad_type"),  # type: ignore[arg-type]
+        (lambda: TreeMsg(1, 0, 0, (), (), 1), "bad_type"),  # type: ignore[arg-type]
+        (lambda: Beacon(1, 0, [0, 0], np.eye(2), [0, 0], 0, [(3, 3)]), "out_of_range"),
+        (lambda: Beacon(1, 0, [0, 0], np.eye(2), [0, 0], 0, [(1, 2, 3)]), "bad_shape"),
+        (lambda: Links(1, 0, [2, 3, 2]), "duplicate_id"),
+        (lambda: AdmmMsg(1, 0, 0, [0, 0], {2: [0, float("inf")]}), "not_finite"),
+        (lambda: AdmmMsg(1, 0, 0, [0, 0], {-2: [0, 0]}), "out_of_range"),
+        (lambda: AdmmMsg(1, 0, 0, np.zeros(3), {}), "bad_shape"),
+        (lambda: AdmmMsg(1, 0, 0, np.array([True, False]), {}), "bad_type"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {"x": float("nan")}), "not_finite"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {"": 1}), "out_of_range"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {"x": True}), "bad_type"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {"x": "1"}), "bad_type"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {f"k{i}": i for i in range(300)}), "out_of_range"),
+        (lambda: Command(1, 0, [0, 0], [0, 0], {}, [(1, 1)]), "out_of_range"),
+        (lambda: AdmmMsg(1, 0, 0, [0, 0], {}, phase=""), "out_of_range"),
+        (lambda: AdmmMsg(1, 0, 0, [0, 0], {}, round=-1), "out_of_range"),
+        (lambda: TreeMsg(1, 0, 0, (), (), False, have=(1, 1)), "duplicate_id"),
+        (lambda: NodeRecord(1, (), (), group=True), "bad_type"),
+        (lambda: StepTelemetry(0, np.zeros((2, 2)), np.zeros((3, 2)), [0, 0], [], np.zeros((2, 2))), "bad_shape"),
+        (lambda: StepTelemetry(0, np.zeros((2, 2)), np.zeros((2, 2)), [0], [], np.zeros((2, 2))), "bad_shape"),
+        (
+            lambda: StepTelemetry(0, np.zeros((2, 2)), np.zeros((2, 2)), [0, 0], [(0, 2)], np.zeros((2, 2))),
+            "out_of_range",
+        ),
+        (lambda: StepTelemetry(0, np.zeros((2, 3)), np.zeros((2, 2)), [0, 0], [], np.zeros((2, 2))), "bad_shape"),
+        (
+            lambda: StepTelemetry(0, np.zeros((1, 2)), np.zeros((1, 2)), [0], [], np.zeros((1, 2)), {"m": 1}, "x" * 65),
+            "out_of_range",
+        ),
+        (lambda: Control("", {}), "out_of_range"),
+        (lambda: Control("x", {"a": {"nested": 1}}), "bad_type"),
+        (lambda: Control("x", {"a": [[1]]}), "bad_type"),
+        (lambda: Control("x", {"a": float("inf")}), "not_finite"),
+    ],
+)
+def test_constructors_reject_invalid_fields(build: Callable[[], object], reason: str) -> None:
+    with pytest.raises(InvalidMessage) as info:
+        build()
+    assert info.value.reason == reason
+
+
+def test_messages_are_immutable_and_compare_by_value() -> None:
+    a = Command(1, 2, [0.5, 0.5], [1.0, 1.0], {"k": 1})
+    b = Command(1, 2, np.array([0.5, 0.5]), (1.0, 1.0), {"k": 1})
+    assert a == b and a != Command(1, 2, [0.5, 0.6], [1.0, 1.0], {"k": 1}) and a != Links(1, 2, ())
+    with pytest.raises(AttributeError):
+        a.rid = 3  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        a.u[0] = 9.0
+    with pytest.raises(TypeError):
+        hash(a)
+
+
+def test_encode_refuses_oversized_messages() -> None:
+    big = StepTelemetry(
+        0, np.zeros((MAX_ROBOTS, 2)), np.zeros((MAX_ROBOTS, 2)), [0] * MAX_ROBOTS, [], np.zeros((MAX_ROBOTS, 2))
+    )
+    assert len(encode(big)) < codec.DEFAULT_MAX_BYTES  # the largest telemetry frame fits
+    control = Control("x", {f"k{i}": "y" * 4000 for i in range(256)})
+    assert len(encode(control)) < codec.DEFAULT_MAX_BYTES
+    with pytest.raises(ValueError):
+        encode(Control("x", {f"k{i}": tuple("y" * 4000 for _ in range(5)) for i in range(256)}))
+
+
+def test_peek_step_reads_only_the_step() -> None:
+    assert peek_step(encode(Links(1, 42, ()))) == 42
+    assert peek_step(encode(Control("start"))) is None
+    assert peek_step(b"\xc1") is None
+    assert peek_step(msgpack.packb({"step": True})) is None
