@@ -16,6 +16,8 @@ so the in-memory bus and Zenoh can never disagree on a key this project builds.
 
 from __future__ import annotations
 
+import functools
+
 import random
 import re
 import secrets
@@ -298,6 +300,7 @@ def is_agent_to_agent(key: str) -> bool:
 # ---------------------------------------------------------------------------------------------- matching
 
 
+@functools.lru_cache(maxsize=65536)
 def matches(keyexpr: str, key: str) -> bool:
     """True if the concrete ``key`` belongs to the set ``keyexpr`` denotes (Zenoh semantics).
 

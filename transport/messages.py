@@ -75,6 +75,8 @@ MAX_TEXT_LEN: Final = 4096
 _SHAPE_SLACK: Final = 64
 """Short lists up to this length get a shape check (``bad_shape``) rather than a size check."""
 _INT_MAX: Final = 2**63 - 1
+MAX_ID: Final = 2**53
+"""Largest robot id the vector-map fast path accepts (exact in float64 arithmetic elsewhere)."""
 _INT_MIN: Final = -(2**63)
 
 REASONS: Final = frozenset(
@@ -198,6 +200,10 @@ def _vec(value: object, name: str, n: int = 2) -> FloatArray:
     if isinstance(value, np.ndarray) and value.dtype.kind in "fiu":
         if value.shape != (n,):
             raise InvalidMessage("bad_shape", f"{name} has shape {value.shape}, expected ({n},)")
+        if value.dtype == np.float64 and not value.flags.writeable:  # fast path: an already frozen vector
+            if not all(map(math.isfinite, value.tolist())):
+                raise InvalidMessage("not_finite", f"{name} has a non-finite entry")
+            return value
         out = np.array(value, dtype=np.float64)
         if not np.isfinite(out).all():
             raise InvalidMessage("not_finite", f"{name} has a non-finite entry")
@@ -265,12 +271,31 @@ def _vec_map(value: object, name: str) -> dict[int, FloatArray]:
         raise InvalidMessage("bad_type", f"{name} must be a mapping id -> (2,)")
     if len(value) > MAX_ROBOTS:
         raise InvalidMessage("out_of_range", f"{name} has more than {MAX_ROBOTS} entries")
-    return {_int(k, f"{name} key"): _vec(v, f"{name}[{k}]") for k, v in value.items()}
+    items = list(value.items())
+    if items and all(type(k) is int and 0 <= k <= MAX_ID and isinstance(v, np.ndarray) and v.shape == (2,)
+                     and v.dtype == np.float64 for k, v in items):
+        block = np.array([v for _, v in items], dtype=np.float64)  # fast path: one frozen block, row views
+        if not np.isfinite(block).all():
+            raise InvalidMessage("not_finite", f"{name} has a non-finite entry")
+        block.setflags(write=False)
+        return dict(zip([k for k, _ in items], block, strict=True))
+    return {_int(k, f"{name} key"): _vec(v, f"{name}[{k}]") for k, v in items}
 
 
 def _vec_map_from_wire(value: object, name: str) -> dict[int, FloatArray]:
     out: dict[int, FloatArray] = {}
-    for k, triple in enumerate(_seq(value, name, MAX_ROBOTS)):
+    items = _seq(value, name, MAX_ROBOTS)
+    if all(type(t) is list and len(t) == 3 and type(t[0]) is int and 0 <= t[0] <= MAX_ID
+           and type(t[1]) is float and type(t[2]) is float for t in items):
+        # fast path: one array for all [id, x, y] triples, rows handed out as frozen views
+        block = np.array([t[1:] for t in items], dtype=np.float64).reshape(len(items), 2)  # type: ignore[index]
+        if np.isfinite(block).all():
+            block.setflags(write=False)
+            ids = [cast("list[int]", t)[0] for t in items]
+            if len(set(ids)) != len(ids):
+                raise InvalidMessage("duplicate_id", f"{name} repeats an id")
+            return dict(zip(ids, block, strict=True))
+    for k, triple in enumerate(items):
         entries = _seq(triple, f"{name}[{k}]", _SHAPE_SLACK)
         if len(entries) != 3:
             raise InvalidMessage("bad_shape", f"{name}[{k}] must be [id, x, y]")

@@ -23,6 +23,7 @@ lockstep without faults no deadline ever fires, so the result is a deterministic
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -149,6 +150,7 @@ class _StepState:
     enforced: tuple[Edge, ...] = ()
     admm: AdmmAgent | None = None
     admm_round: int = 0
+    admm_needed: frozenset[int] | None = None
     timeouts: int = 0
     half_split: int = 0
 
@@ -172,6 +174,7 @@ class AgentCore:
         self.warm: AdmmWarm | None = None
         self.lost: set[int] = set()
         self.dropped_stale = 0
+        self.abandoned = 0
         self._future: dict[int, list[Event]] = defaultdict(list)
         self._tree_buf: dict[int, dict[int, TreeRound]] = defaultdict(dict)
         self._admm_buf: dict[int, dict[int, AdmmPacket]] = defaultdict(dict)
@@ -179,37 +182,54 @@ class AgentCore:
     # ----------------------------------------------------------------------------------- dispatch
     def handle(self, ev: Event, now_ns: int | None = None) -> list[Effect]:
         """Feed one event (with the shell's current time, if it has one); return the effects."""
+        return self.handle_many((ev,), now_ns)
+
+    def handle_many(self, events: Iterable[Event], now_ns: int | None = None) -> list[Effect]:
+        """Feed a batch of events that arrived together, then advance once (same result, less work)."""
         if now_ns is not None:
             self.now_ns = max(self.now_ns, now_ns)
+        for ev in events:
+            self._ingest(ev)
+        return self._advance()
+
+    def _ingest(self, ev: Event) -> None:
         if isinstance(ev, Tick):
             self.now_ns = max(self.now_ns, ev.now_ns)
-            return self._advance()
+            return
         if isinstance(ev, PeerLost):
             self.lost.add(ev.rid)
-            return self._advance()
-        step = ev.step
+            if self.s is not None:
+                self.s.admm_needed = None
+            return
         cur = self.s.step if self.s is not None else -1
-        if step < cur or (step == cur and self.s is not None and self.s.phase == "done"
-                          and not isinstance(ev, ObsIn | LinksIn)):
+        if ev.step < cur:
             self.dropped_stale += 1
-            return []
-        if step > cur:
-            if isinstance(ev, ObsIn | LinksIn) and (self.s is None or self.s.phase in ("done", "idle")):
-                self.s = _StepState(step)
-                self._tree_buf.clear()
-                self._admm_buf.clear()
-                pending = self._future.pop(step, [])
-                for k in [k for k in self._future if k < step]:
-                    self.dropped_stale += len(self._future.pop(k))
-                out = self._absorb(ev)
-                for p in pending:
-                    out += self._absorb(p)
-                return out + self._advance()
-            self._future[step].append(ev)
-            return []
-        return self._absorb(ev) + self._advance()
+            return
+        if ev.step > cur:
+            if isinstance(ev, ObsIn | LinksIn):
+                if self.s is not None and self.s.phase not in ("done", "idle"):
+                    self.abandoned += 1  # the sim moved on (deadline): act on the newest observation
+                self._begin(ev.step)
+                self._absorb(ev)
+            else:
+                self._future[ev.step].append(ev)
+            return
+        assert self.s is not None
+        if self.s.phase == "done" and not isinstance(ev, ObsIn | LinksIn):
+            self.dropped_stale += 1
+            return
+        self._absorb(ev)
 
-    def _absorb(self, ev: Event) -> list[Effect]:
+    def _begin(self, step: int) -> None:
+        self.s = _StepState(step)
+        self._tree_buf.clear()
+        self._admm_buf.clear()
+        for k in [k for k in self._future if k < step]:
+            self.dropped_stale += len(self._future.pop(k))
+        for p in self._future.pop(step, []):
+            self._absorb(p)
+
+    def _absorb(self, ev: Event) -> None:
         s = self.s
         assert s is not None
         if isinstance(ev, ObsIn):
@@ -224,7 +244,6 @@ class AgentCore:
             self._tree_buf[ev.msg.round][ev.msg.sender] = ev.msg
         elif isinstance(ev, AdmmIn):
             self._admm_buf[ev.packet.round][ev.packet.sender] = ev.packet
-        return []
 
     # ------------------------------------------------------------------------------------ phases
     def _advance(self) -> list[Effect]:
@@ -403,9 +422,11 @@ class AgentCore:
             return self._admm_done(s)
         r = s.admm_round
         got = self._admm_buf.get(r, {})
-        needed = [j for j in agent.waiting_for() if j not in self.lost]
-        if not all(j in got for j in needed) and not self._expired(s):
+        if s.admm_needed is None:
+            s.admm_needed = frozenset(agent.waiting_for()) - self.lost
+        if not s.admm_needed <= got.keys() and not self._expired(s):
             return []
+        s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
         for k in [k for k in self._admm_buf if k < r]:
             self._admm_buf.pop(k)
