@@ -18,9 +18,12 @@ from typing import Any
 from sim_server.figures import fig3_metrics
 from sim_server.rundir import MetricsRow, load_metrics_csv
 
-TABLE_COLUMNS = ("method", "scenario", "seed", "transport", "collisions", "steps_negative_margin",
-                 "min_safety_margin", "min_lambda2", "min_lambda2_subgroup", "disconnected_steps",
-                 "final_task_distance", "mean_perturbation", "infeasible_steps", "admm_iterations_median")
+OPTIONAL_COLUMNS = frozenset({"estimator", "nees_mean", "nees_max"})
+"""Columns a run may lack (not every runner reports estimator consistency); shown as empty cells."""
+TABLE_COLUMNS = ("method", "scenario", "seed", "transport", "estimator", "collisions", "steps_negative_margin",
+                 "min_safety_margin", "min_robot_distance_m", "min_obstacle_distance_m", "min_lambda2",
+                 "min_lambda2_subgroup", "disconnected_steps", "final_task_distance", "mean_perturbation",
+                 "infeasible_steps", "admm_iterations_median", "nees_mean", "nees_max")
 
 
 class ReportError(ValueError):
@@ -50,7 +53,7 @@ def _load(run: Path) -> tuple[dict[str, Any], list[MetricsRow]]:
         raise ReportError(f"{summary_path}: not valid JSON ({err}); re-run or delete the directory") from None
     if not isinstance(summary, dict):
         raise ReportError(f"{summary_path}: must hold a JSON object")
-    missing = [c for c in TABLE_COLUMNS if c not in summary]
+    missing = [c for c in TABLE_COLUMNS if c not in summary and c not in OPTIONAL_COLUMNS]
     if missing:
         raise ReportError(f"{summary_path}: missing keys {missing}; was it written by this version?")
     try:

@@ -68,6 +68,7 @@ class StepRecord:
     diags: dict[int, dict[str, float | int]]
     missing: tuple[int, ...]
     telemetry: bytes = b""
+    nees: F = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass
@@ -147,6 +148,7 @@ class SimServer:
             await asyncio.sleep(max(0.0, t0_loop + period - loop.time()))
         truth_after = world.positions
         m = evaluate(self.spec, k, truth_after, obs.targets, u, u_nom, live)
+        nees = estimator_nees(truth_before, diags)
         extras = StepExtras(
             tree_edges=len({(min(a, b), max(a, b)) for c in cmds.values() for a, b in c.edges}),
             infeasible_robots=int(sum(1 for d in diags.values() if d.get("infeasible", 0))),
@@ -165,12 +167,13 @@ class SimServer:
                                            "lambda2_min_subgroup": _finite(m.lambda2_min_subgroup),
                                            "perturbation": _finite(m.perturbation),
                                            "task_distance": _finite(m.task_distance),
-                                           "collisions": float(m.collisions)},
+                                           "collisions": float(m.collisions),
+                                           "nees_mean": _finite(float(np.mean(nees))) if nees.size else -1.0},
                                   status="running")
         payload = codec.encode(telemetry)
         await self.transport.publish(keyexpr.telemetry_step(self.ns), payload, QoS.TELEMETRY)
         return StepRecord(k, truth_before, truth_after, obs.measured, obs.targets, u, u_nom, m, extras, edges, diags,
-                          missing, payload)
+                          missing, payload, nees)
 
     async def _collect(self, k: int, expected: set[int], sub: Subscription, deadline: float) -> dict[int, Command]:
         loop = asyncio.get_running_loop()
@@ -196,6 +199,22 @@ class SimServer:
                 continue
             got[msg.rid] = msg
         return got
+
+
+def estimator_nees(truth: F, diags: dict[int, dict[str, float | int]]) -> F:
+    """Normalized estimation error squared e^T P^-1 e of every robot that reported its estimate (est_* keys)
+    against the true position the estimate was of. A consistent filter averages the state dimension (2)."""
+    out = []
+    for rid in sorted(diags):
+        d = diags[rid]
+        if not all(k in d for k in ("est_x", "est_y", "est_cxx", "est_cxy", "est_cyy")):
+            continue
+        ex, ey = float(d["est_x"]) - truth[rid, 0], float(d["est_y"]) - truth[rid, 1]
+        a, b, c = float(d["est_cxx"]), float(d["est_cxy"]), float(d["est_cyy"])
+        det = a * c - b * b
+        if det > 0:
+            out.append((c * ex * ex - 2 * b * ex * ey + a * ey * ey) / det)
+    return np.asarray(out, dtype=np.float64)
 
 
 def _finite(v: float) -> float:

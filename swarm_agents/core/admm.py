@@ -25,6 +25,12 @@ its obstacle rows, and the 8-gon on the own control and on every copy (6.2). Two
   computes z_v = mean over {v} U N_v (summed in id order) -> packet "consensus" (z_v) -> scaled dual update
   w_{i,v} += u_v^(i) - z_v (only for z values received fresh this iteration) -> solve. Two rounds per iteration.
 
+Over-relaxation [OURS, Boyd 3.4.3]: the dual and link/consensus updates use a u^(k+1) + (1 - a) z^k, with
+a = ``DEFAULT_RELAXATION[variant]`` (1.8 / 1.5, measured by :mod:`swarm_agents.runtime.bench_admm`; a = 1
+is 6.3 / 6.7 verbatim). The fixed point does not change. In one-exchange the link variable z_e, which is
+the plain midpoint 1/2 (u^(i) + u^(v)) when a = 1, becomes a relaxed running midpoint that both ends compute
+from the same values. Warm starts (:class:`AdmmWarm`) carry values and duals across control steps.
+
 Missing partners (6.6.4): the last received value is reused. A partner silent for more than ``tau_max``
 iterations is *half-split*: every row shared with it becomes a_own^T u_i + b/2 >= 0 (3.5), and its copy and
 duals are dropped (a new QP structure, set up once). From then on packets omit that partner. A partner that

@@ -41,6 +41,12 @@ F = NDArray[np.float64]
 Phase = Literal["idle", "beacon", "tree", "admm", "done"]
 
 
+def estimate_diag(x_hat: F, cov: F) -> dict[str, float]:
+    """The estimate a command reports, so the sim can grade the estimator (NEES) against truth."""
+    return {"est_x": float(x_hat[0]), "est_y": float(x_hat[1]), "est_cxx": float(cov[0, 0]),
+            "est_cxy": float(cov[0, 1]), "est_cyy": float(cov[1, 1])}
+
+
 # ----------------------------------------------------------------------------------------- events in
 @dataclass(frozen=True)
 class ObsIn:
@@ -389,9 +395,12 @@ class AgentCore:
         # copies start at the partners' nominal controls, or at last step's values where we have them
         values = {j: u[j] for j in local.partners}
         values[self.rid] = s.u_nom
+        warm = AdmmWarm(values=values)
         if self.warm is not None:
             values.update({k: v for k, v in self.warm.values.items() if k in values})
-        s.admm = AdmmAgent(self.cfg, local, AdmmWarm(values=values), stop_streak=stop)
+            if self.cfg.admm_warm_duals:
+                warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals)
+        s.admm = AdmmAgent(self.cfg, local, warm, stop_streak=stop, relaxation=self.cfg.admm_relaxation)
         s.phase = "admm"
         s.admm_round = 0
         self._arm(s)
@@ -462,8 +471,9 @@ class AgentCore:
         return self._finish(s, res.u, diag)
 
     def _finish(self, s: _StepState, u: F, diag: dict[str, float]) -> list[Effect]:
-        assert s.u_nom is not None
+        assert s.u_nom is not None and s.x_hat is not None and s.cov is not None
         s.phase = "done"
+        diag = {**diag, **estimate_diag(s.x_hat, s.cov)}
         self.last_u = np.asarray(u, dtype=np.float64)
         return [CommandOut(s.step, self.last_u, s.u_nom, diag)]
 

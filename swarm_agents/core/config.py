@@ -65,13 +65,15 @@ class ControlConfig:
     actuation_cov: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
     # C-ADMM (sections 6.3-6.7)
     admm_variant: AdmmVariant = "one-exchange"
-    admm_rho: float = 0.25
-    admm_max_iter: int = 60
+    admm_rho: float = 0.15
+    admm_max_iter: int = 40
     admm_delta_mps: float = 0.005
     admm_eps_abs: float = 1e-4
     admm_eps_rel: float = 1e-3
     admm_tau_max: int = 5
     admm_anchored: bool = True
+    admm_relaxation: float | None = None  # over-relaxation alpha in (0, 2); None: per-variant default (admm.py)
+    admm_warm_duals: bool = True
     local_solver: LocalSolver = "daqp"
     # Dec-LCT tree protocol
     tree_round_budget: int = 60
@@ -95,6 +97,8 @@ class ControlConfig:
         if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
                 abs(sum(self.eps_split) - 1.0) > 1e-9:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.admm_relaxation is not None and not (0.0 < self.admm_relaxation < 2.0):
+            raise ConfigError(f"admm_relaxation: must lie in (0, 2), got {self.admm_relaxation}")
         if self.admm_max_iter < 1 or self.admm_tau_max < 1 or self.tree_round_budget < 1:
             raise ConfigError("admm_max_iter, admm_tau_max, tree_round_budget: must be >= 1")
         if self.gamma_s * self.dt_s > 1.0:

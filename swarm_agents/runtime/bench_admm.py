@@ -1,9 +1,11 @@
 """``swarm bench admm``: C-ADMM message rounds to 1e-3 of the central answer, and daqp vs osqp local solves.
 
-For each N (jittered 0.2 m grid, 4x3 subgroup blocks, Sigma = diag(0.003, 0.004), random targets) a
-short sequence of control steps is built. Step 0 is solved from a cold start (copies / z from u_nom). Each
-later step moves the true positions by dt * u* (the central answer) and draws fresh measurement noise
-(``noise_m``), and C-ADMM is warm-started from the previous step's values and duals. Both variants run with
+For each N (jittered 0.2 m grid, 4x3 subgroup blocks, Sigma = diag(0.003, 0.004); targets ``groups``:
+paper-like, every subgroup heads for its own task circle, or ``random``: one random target per robot, far
+harder) a short sequence of control steps is built (for N >= 100 only a cold and one warm step, to fit the
+time budget). Step 0 is solved from a cold start (copies / z from u_nom). Each later step moves the true
+positions by dt * u* (the central answer) and draws fresh measurement noise (``noise_m``), and C-ADMM is
+warm-started from the previous step's values and duals. Both variants run with
 their spec rho (6.5 / 6.7) and default over-relaxation for a fixed budget, driven by
 :func:`swarm_agents.core.admm.run_sync`. A run counts the local iterations until max_i |u_i^(i) - u*_i| < 1e-3
 and the message rounds that took: k for one-exchange, 2k - 1 for two-exchange. A second table runs the
@@ -111,10 +113,10 @@ def _to_target(res: SyncResult, u_star: F, variant: AdmmVariant) -> tuple[int | 
 
 
 def _job(n: int, seq: int, variant: AdmmVariant, steps: int, seed: int, noise_m: float, max_iter: int,
-         streak: bool, sample_qp: bool, scenario: str) -> dict[str, Any]:
+         streak: bool, sample_qp: bool, scenario: str, rho: float) -> dict[str, Any]:
     """One chain of control steps for one variant; returns per-step measurements (and QP samples)."""
     base = ControlConfig()
-    cfg = dataclasses.replace(base, admm_variant=variant, admm_rho=RHO[variant], admm_delta_mps=0.0,
+    cfg = dataclasses.replace(base, admm_variant=variant, admm_rho=rho, admm_delta_mps=0.0,
                               admm_anchored=False)
     lay = grid_layout(n, seed * 1000 + seq, scenario=scenario)
     rng = np.random.default_rng([seed, seq, n, 7])
@@ -184,27 +186,32 @@ def _fmt(vals: list[int | None]) -> str:
 
 
 def bench_admm(sizes: tuple[int, ...] = (48, 200, 500), steps: int = 3, seed: int = 0, *,
-               sequences: dict[int, int] | None = None, noise_m: float = 0.01, max_iter: int = 150,
-               workers: int = 2, scenario: str = "random") -> str:
-    """Run the benchmark and return a printable markdown report (see the module docstring)."""
+               sequences: dict[int, int] | None = None, noise_m: float = 0.01, max_iter: int = 120,
+               workers: int = 2, scenario: str = "groups", rho: dict[AdmmVariant, float] | None = None) -> str:
+    """Run the benchmark and return a printable markdown report (see the module docstring).
+
+    ``rho`` overrides the per-variant penalty (default: the spec values 0.25 / 0.5 of 6.7 / 6.5).
+    """
+    rhos = {**RHO, **(rho or {})}
     t_start = time.perf_counter()
-    seqs = {48: 5, 200: 2, 500: 1} if sequences is None else sequences
+    seqs = {48: 4, 200: 2, 500: 1} if sequences is None else sequences
     jobs: list[tuple[int, int, AdmmVariant, int]] = []
     for n in sizes:
-        n_steps = steps if n < 500 else min(steps, 2)
+        n_steps = steps if n < 100 else min(steps, 2)  # cold + one warm step at large N (time budget)
         for s in range(seqs.get(n, 1)):
             for v in VARIANTS:
                 jobs.append((n, s, v, n_steps))
     smallest = min(sizes)
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
         futs = {job: pool.submit(_job, job[0], job[1], job[2], job[3], seed, noise_m, max_iter,
-                                 job[0] == smallest, job[1] == 0 and job[2] == "one-exchange", scenario)
+                                 job[0] == smallest, job[1] == 0 and job[2] == "one-exchange", scenario,
+                                 rhos[job[2]])
                 for job in sorted(jobs, key=lambda j: -j[0])}
         results = {job: f.result() for job, f in futs.items()}
     lines = [f"C-ADMM to max-norm {TARGET:g} of the central QP ({scenario} targets; fixed budget K = {max_iter}; "
              f"warm steps: positions "
-             f"moved by dt u*, fresh noise {noise_m} m; rho one-exchange {RHO['one-exchange']}, two-exchange "
-             f"{RHO['two-exchange']}; relaxation {DEFAULT_RELAXATION['one-exchange']} / "
+             f"moved by dt u*, fresh noise {noise_m} m; rho one-exchange {rhos['one-exchange']}, two-exchange "
+             f"{rhos['two-exchange']}; relaxation {DEFAULT_RELAXATION['one-exchange']} / "
              f"{DEFAULT_RELAXATION['two-exchange']})", "",
              "| N | pairs | variant | cold rounds med / max | cold iters med / max | warm rounds med / max "
              "| warm iters med / max | central slack steps |", "|---|---|---|---|---|---|---|---|"]
@@ -259,12 +266,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--noise", type=float, default=0.01, help="fresh measurement noise std of warm steps, m")
-    ap.add_argument("--max-iter", type=int, default=150)
+    ap.add_argument("--max-iter", type=int, default=120)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--scenario", choices=["random", "groups"], default="random")
+    ap.add_argument("--scenario", choices=["random", "groups"], default="groups")
+    ap.add_argument("--rho-one", type=float, default=RHO["one-exchange"])
+    ap.add_argument("--rho-two", type=float, default=RHO["two-exchange"])
     a = ap.parse_args(argv)
     print(bench_admm(tuple(a.sizes), a.steps, a.seed, noise_m=a.noise, max_iter=a.max_iter, workers=a.workers,
-                     scenario=a.scenario))
+                     scenario=a.scenario, rho={"one-exchange": a.rho_one, "two-exchange": a.rho_two}))
     return 0
 
 

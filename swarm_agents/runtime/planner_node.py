@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from swarm_agents.core.agent import estimate_diag
 from swarm_agents.core.central import CentralPlanner
 from swarm_agents.core.config import ControlConfig
 from swarm_agents.core.estimator import Estimator, make_estimator
@@ -108,5 +109,5 @@ class PlannerNode:
             incident = tuple(e for e in plan.tree if r in e)
             cmd = wire.Command(rid=r, step=k, u=plan.u[r], u_nom=plan.u_nom[r],
                                diag={"infeasible": int(infeasible), "tree_fallback": int(plan.tree_fallback),
-                                     "tree_edges_total": len(plan.tree)}, edges=incident)
+                                     **estimate_diag(x[r], cov[r])}, edges=incident)
             await self.transport.publish(keyexpr.cmd(self.ns, r), codec.encode(cmd), QoS.PROTOCOL)

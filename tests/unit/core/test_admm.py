@@ -66,7 +66,7 @@ def in_octagon(u: F, alpha: float) -> bool:
     return bool(np.all(u @ oa.T <= ou + 1e-9))
 
 
-CASES = [(12, 0), (12, 1), (48, 0)]
+CASES = [(12, 0), (12, 1), (48, 0), (48, 2)]
 
 
 @pytest.fixture(scope="module")
