@@ -17,7 +17,6 @@ so the in-memory bus and Zenoh can never disagree on a key this project builds.
 from __future__ import annotations
 
 import functools
-
 import random
 import re
 import secrets
