@@ -168,7 +168,12 @@ class SimServer:
                                            "perturbation": _finite(m.perturbation),
                                            "task_distance": _finite(m.task_distance),
                                            "collisions": float(m.collisions),
-                                           "nees_mean": _finite(float(np.mean(nees))) if nees.size else -1.0},
+                                           "nees_mean": _finite(float(np.mean(nees))) if nees.size else -1.0,
+                                           "admm_iterations_max": float(extras.admm_iterations_max),
+                                           "tree_rounds": float(extras.tree_rounds),
+                                           "tree_edges": float(extras.tree_edges),
+                                           "infeasible_robots": float(extras.infeasible_robots),
+                                           "messages_dropped": float(extras.messages_dropped)},
                                   status="running")
         payload = codec.encode(telemetry)
         await self.transport.publish(keyexpr.telemetry_step(self.ns), payload, QoS.TELEMETRY)

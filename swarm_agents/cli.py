@@ -28,8 +28,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the noise generators (default 0)")
     p.add_argument("--out", type=Path, default=None,
                    help="run directory (default runs/<scenario>-<method>-s<seed>-<time>)")
-    p.add_argument("--transport", choices=("memory",), default="memory",
-                   help="memory: sim and agents as asyncio tasks in one process over the in-memory bus")
+    p.add_argument("--transport", choices=("zenoh", "memory"), default="zenoh",
+                   help="zenoh (default): a router, the sim and the agents as separate processes over Zenoh on "
+                   "127.0.0.1; memory: sim and agents as asyncio tasks in one process over the in-memory bus")
     p.add_argument("--estimator", choices=("raw", "kalman"), default=None, help="override the scenario's estimator")
     p.add_argument("--sigma", type=float, default=None, help="override every confidence level sigma_s/o/c")
     p.add_argument("--cov-scale", type=float, default=None, help="override the sensor covariance scale")
@@ -37,10 +38,106 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
-    p.add_argument("--round-timeout-ms", type=float, default=2000.0,
-                   help="per-round deadline after which an agent proceeds with what arrived (default 2000)")
+    p.add_argument("--round-timeout-ms", type=float, default=None,
+                   help="per-round deadline after which an agent proceeds with what arrived (default 2000 in "
+                   "memory, 30000 over Zenoh in lockstep so a slow machine never changes the result, a quarter "
+                   "of the period with --realtime)")
     p.add_argument("--figures", action="store_true", help="render Fig. 2 snapshots and Fig. 3 plots into figures/")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_pacing_args(p)
+    p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one [control] value of the scenario (VALUE is JSON), repeatable")
+    z = p.add_argument_group("zenoh transport")
+    z.add_argument("--agents-per-process", type=int, default=None, metavar="P",
+                   help="robots per agent process (default: the swarm packed into 4 processes; 1 = one process "
+                   "per robot)")
+    z.add_argument("--topology", choices=("router", "peer"), default="router",
+                   help="router (default): a Zenoh router and client sessions; peer: a peer mesh seeded by the sim")
+    z.add_argument("--namespace", default=None, help="the run's key namespace (default: a fresh swarm/run-XXXXXXXX)")
+    z.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="where the swarm's entry point (router, or sim in the peer topology) listens, e.g. "
+                   "tcp/0.0.0.0:7447 (default: a free port on 127.0.0.1)")
+    z.add_argument("--wait-agents-s", type=float, default=180.0,
+                   help="how long the sim waits for every robot's liveliness token (default 180)")
+
+
+def _add_pacing_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--realtime", type=float, default=None, metavar="HZ",
+                   help="run steps on a wall-clock period of 1/HZ (default: lockstep, deterministic)")
+    p.add_argument("--step-deadline-s", type=float, default=60.0,
+                   help="lockstep: how long the sim waits for every command before applying u = 0 (default 60)")
+
+
+def _add_experiment_args(p: argparse.ArgumentParser) -> None:
+    """What every role process of one run must agree on (the launcher passes the same values to all)."""
+    p.add_argument("--scenario", default="paper48", help="scenario name in deploy/scenarios or a TOML path")
+    p.add_argument("--method", default="dec-lct", help=METHODS_HELP)
+    p.add_argument("--robots", type=int, default=None, help="override the number of robots")
+    p.add_argument("--steps", type=int, default=None, help="override the number of steps")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise generators (default 0)")
+    p.add_argument("--estimator", choices=("raw", "kalman"), default=None, help="override the scenario's estimator")
+    p.add_argument("--sigma", type=float, default=None, help="override every confidence level sigma_s/o/c")
+    p.add_argument("--cov-scale", type=float, default=None, help="override the sensor covariance scale")
+    p.add_argument("--round-timeout-ms", type=float, default=30000.0,
+                   help="per-round deadline of the agents (default 30000: never fires in lockstep)")
+    p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one [control] value of the scenario (VALUE is JSON), repeatable")
+
+
+def _add_net_args(p: argparse.ArgumentParser, mode: bool = True) -> None:
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)")
+    if mode:
+        p.add_argument("--mode", choices=("peer", "client"), default="peer",
+                       help="peer (default): mesh with the other peers; client: talk only through the router "
+                       "given with --connect")
+        p.add_argument("--namespace", default="swarm/default",
+                       help="the run's key namespace, the same for every process of the run (default swarm/default)")
+        p.add_argument("--connect-wait-s", type=float, default=60.0,
+                       help="how long to wait for a --connect endpoint to answer (default 60)")
+    p.add_argument("--lease-ms", type=int, default=3000,
+                   help="a hung process is declared gone after this many ms (default 3000)")
+
+
+def _add_fault_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--drop", type=float, default=0.0, help="agent-to-agent message drop probability")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
+    p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
+
+
+def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    sim = sub.add_parser("sim", help="the sim server process alone (multi-machine runs)",
+                         description="The sim server on a Zenoh session: waits for every robot's liveliness "
+                         "token, runs the steps (lockstep unless --realtime), writes the run directory.")
+    _add_experiment_args(sim)
+    _add_net_args(sim)
+    _add_pacing_args(sim)
+    sim.add_argument("--out", type=Path, default=None,
+                     help="run directory (default runs/<scenario>-<method>-s<seed>-<time>)")
+    sim.add_argument("--wait-agents-s", type=float, default=180.0,
+                     help="how long to wait for every robot's liveliness token before step 0 (default 180)")
+    sim.add_argument("--figures", action="store_true", help="render figures into the run directory at the end")
+    sim.add_argument("--quiet", action="store_true", help="no progress output")
+    sim.add_argument("--run-info", default="{}", help=argparse.SUPPRESS)
+    agent = sub.add_parser("agent", help="one agent process: one robot (--id) or several (--ids)",
+                           description="Robot agents (Dec-LCT) on one Zenoh session, serving until the sim "
+                           "stops the run.")
+    who = agent.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", type=int, default=None, help="the robot id")
+    who.add_argument("--ids", default=None, help="several robots in this process: 0-11 or 0,1,2 or 0-3,8")
+    _add_experiment_args(agent)
+    _add_net_args(agent)
+    _add_fault_args(agent)
+    planner = sub.add_parser("planner", help="the central planner process (centralised methods over Zenoh)")
+    _add_experiment_args(planner)
+    _add_net_args(planner)
+    router = sub.add_parser("router", help="a Zenoh router (a Python session in router mode)",
+                            description="A Zenoh router until Ctrl-C or SIGTERM. Sims, agents and dashboards "
+                            "connect to it with --connect (as --mode client or peer).")
+    _add_net_args(router, mode=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,13 +152,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="overlay several runs' Fig. 3 curves and print a comparison table")
     rep.add_argument("runs", nargs="+", type=Path, help="run directories")
     rep.add_argument("--out", type=Path, default=None, help="where to write fig3 and report.md")
-    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree")
-    bench.add_argument("what", choices=("core", "admm", "tree"), help="which benchmark")
+    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime")
+    bench.add_argument("what", choices=("core", "admm", "tree", "runtime"), help="which benchmark")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table")
     demo.add_argument("--steps", type=int, default=None)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    _add_role_parsers(sub)
+    from swarm_agents.dashboard import commands as dashboard_commands
+
+    dashboard_commands.add_parsers(sub)  # dashboard, replay
     return ap
 
 
@@ -76,6 +177,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(args)
         if args.cmd == "demo":
             return _cmd_demo(args)
+        if args.cmd in ("sim", "agent", "planner", "router"):
+            return _cmd_role(args)
+        if args.cmd in ("dashboard", "replay"):
+            from swarm_agents.dashboard import commands as dashboard_commands
+
+            return dashboard_commands.main(args)
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)
         return 130
@@ -92,20 +199,111 @@ def _user_errors() -> tuple[type[Exception], ...]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from swarm_agents.runtime.launcher import LaunchError, LaunchOptions, run_zenoh
     from swarm_agents.runtime.run import RunOptions, run_memory
 
-    opts = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
-                      seed=args.seed, out=args.out, transport=args.transport, estimator=args.estimator,
-                      cov_scale=args.cov_scale, sigma=args.sigma, drop=args.drop, delay_ms=args.delay_ms,
-                      jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
-                      progress=not args.quiet, round_timeout_ms=args.round_timeout_ms)
     try:
-        summary = run_memory(opts)
+        round_timeout_ms = args.round_timeout_ms
+        if round_timeout_ms is None:
+            round_timeout_ms = 2000.0 if args.transport == "memory" else 30000.0
+            if args.realtime is not None and args.realtime > 0:
+                round_timeout_ms = 250.0 / args.realtime
+        opts = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
+                          seed=args.seed, out=args.out, transport=args.transport, estimator=args.estimator,
+                          cov_scale=args.cov_scale, sigma=args.sigma, drop=args.drop, delay_ms=args.delay_ms,
+                          jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
+                          progress=not args.quiet, round_timeout_ms=round_timeout_ms,
+                          control_overrides=_control(args.control), realtime_hz=args.realtime,
+                          step_deadline_s=args.step_deadline_s)
+        if args.transport == "memory":
+            summary = run_memory(opts)
+        else:
+            launch = LaunchOptions(topology=args.topology, agents_per_process=args.agents_per_process,
+                                   namespace=args.namespace, listen=tuple(args.listen),
+                                   wait_agents_s=args.wait_agents_s)
+            summary = run_zenoh(opts, launch)
     except _user_errors() as exc:
         print(f"swarm run: error: {exc}", file=sys.stderr)
         return 2
+    except LaunchError as exc:
+        print(f"swarm run: error: {exc}", file=sys.stderr)
+        return exc.code
     print(_one_line(summary))
     return 0
+
+
+def _control(items: Sequence[str]) -> tuple[tuple[str, object], ...]:
+    import json
+
+    from swarm_agents.runtime.run import RunError
+
+    out: list[tuple[str, object]] = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise RunError(f"--control: expected KEY=VALUE, got {item!r}")
+        try:
+            value: object = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key, value))
+    return tuple(out)
+
+
+def _cmd_role(args: argparse.Namespace) -> int:
+    """``swarm sim | agent | planner | router``: one process of a (possibly multi-machine) run."""
+    try:
+        if args.cmd == "router":
+            from swarm_agents.runtime.node import serve_router
+
+            return serve_router(tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect), args.lease_ms)
+        return _run_role(args)
+    except _user_errors() as exc:
+        print(f"swarm {args.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run_role(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from swarm_agents.runtime.node import NetOptions, parse_ids, run_main
+    from swarm_agents.runtime.run import RunError, RunOptions
+    from transport.keyexpr import validate_namespace
+
+    try:
+        validate_namespace(args.namespace)
+    except ValueError as exc:
+        raise RunError(f"--namespace: {exc}") from None
+    net = NetOptions(mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
+                     lease_ms=args.lease_ms, connect_wait_s=args.connect_wait_s)
+    common = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
+                        seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
+                        transport="zenoh", round_timeout_ms=args.round_timeout_ms,
+                        control_overrides=_control(args.control))
+    if args.cmd == "sim":
+        from swarm_agents.runtime.sim_node import run_sim_node
+
+        opts = dataclasses.replace(common, out=args.out, figures=args.figures, progress=not args.quiet,
+                                   realtime_hz=args.realtime, step_deadline_s=args.step_deadline_s)
+        info = json.loads(args.run_info)
+
+        async def sim_main() -> int:
+            summary = await run_sim_node(opts, net, args.namespace, args.wait_agents_s, info)
+            print(_one_line(summary))
+            return 0
+
+        return run_main(sim_main(), "sim")
+    if args.cmd == "agent":
+        from swarm_agents.runtime.agent_node import run_agent_node
+
+        opts = dataclasses.replace(common, drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
+                                   duplicate=args.duplicate)
+        ids = (args.id,) if args.id is not None else parse_ids(args.ids)
+        return run_main(run_agent_node(opts, ids, net, args.namespace), "agent")
+    from swarm_agents.runtime.agent_node import run_planner_node
+
+    return run_main(run_planner_node(common, net, args.namespace), "planner")
 
 
 def _one_line(s: dict[str, object]) -> str:
@@ -139,6 +337,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.bench_admm import bench_admm
 
         print(bench_admm(sizes=(48, 200) if args.quick else (48, 200, 500)))
+    elif args.what == "runtime":
+        from swarm_agents.runtime.bench_runtime import bench_runtime
+
+        print(bench_runtime(quick=args.quick))
     else:
         from swarm_agents.runtime.bench_tree import bench_tree
 

@@ -517,7 +517,11 @@ class NodeRecord:
     def __post_init__(self) -> None:
         _set(self, "node", _int(self.node, "node"))
         _set(self, "nbrs", _ids(self.nbrs, "nbrs"))
-        weights = tuple(_float(w, f"weights[{i}]") for i, w in enumerate(_seq(self.weights, "weights", MAX_ROBOTS)))
+        raw = _seq(self.weights, "weights", MAX_ROBOTS)
+        if all(type(w) is float for w in raw) and all(map(math.isfinite, cast("Sequence[float]", raw))):
+            weights = tuple(cast("Sequence[float]", raw))  # fast path: finite Python floats
+        else:
+            weights = tuple(_float(w, f"weights[{i}]") for i, w in enumerate(raw))
         if len(weights) != len(self.nbrs):
             raise InvalidMessage("bad_shape", f"{len(self.nbrs)} nbrs but {len(weights)} weights")
         _set(self, "weights", weights)

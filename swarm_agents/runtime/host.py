@@ -5,23 +5,32 @@ message kind with a wildcard, decodes every sample once, and routes agent-to-age
 robots that are within radio range of the sender at that step (the sim publishes the links; on real robots
 the filter is off and whatever arrives came over the radio). A message of a step whose links a robot has
 not received yet is held until they arrive. Invalid input is counted per reason and dropped, never passed
-on. Deadlines requested by a core (``WakeAt``) are served from the loop clock.
+on. Deadlines requested by a core (``WakeAt``) are served from the loop clock. A robot whose liveliness
+token disappears is reported to every local core as :class:`PeerLost`.
+
+Timing diagnostics (shell-side, never in the core): per robot and step the wall time spent in each phase
+(``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the time spent computing
+inside the core (``t_compute_s``) and the rest, waiting for messages (``t_wait_s``); plus cumulative counters
+``host_published`` (messages this robot published) and, on the host's lowest robot id, ``host_bad_dropped``
+and ``host_fault_dropped``.
+They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from swarm_agents.core import agent as core
 from transport import codec, keyexpr
 from transport import messages as wire
-from transport.base import QoS, Sample, Subscription, Transport
+from transport.base import LivelinessSubscription, QoS, Sample, Subscription, Transport
 from transport.droplog import DropLog
 
 from . import wire as conv
@@ -30,6 +39,8 @@ log = logging.getLogger("swarm_agents.host")
 
 _KINDS = ("obs", "links", "beacon", "tree", "admm")
 _STEP_WINDOW = 2  # accept messages up to this many steps ahead of a robot's current step
+_CLOCK_SLACK_NS = 1_000  # deadlines within 1 us of now count as reached (float clock rounding)
+_CLOCK_SLACK_S = 2e-6
 
 
 @dataclass
@@ -38,17 +49,40 @@ class HostStats:
     published: int = 0
     received: int = 0
     busy_s: float = 0.0
+    published_by: Counter[int] = field(default_factory=Counter)
+    peers_lost: int = 0
+
+
+@dataclass
+class _StepClock:
+    """Wall-clock accounting of one robot's current step (see the module docstring)."""
+
+    step: int = -1
+    phase: str = "idle"
+    since: float = 0.0
+    phase_s: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    compute_s: float = 0.0
+
+    def diag(self, now: float) -> dict[str, float]:
+        self.phase_s[self.phase] += now - self.since
+        total = sum(self.phase_s[p] for p in ("beacon", "tree", "admm"))
+        return {"t_beacon_s": self.phase_s["beacon"], "t_tree_s": self.phase_s["tree"],
+                "t_admm_s": self.phase_s["admm"], "t_compute_s": self.compute_s,
+                "t_wait_s": max(0.0, total - self.compute_s)}
 
 
 class AgentHost:
     """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``."""
 
     def __init__(self, cores: Sequence[core.AgentCore], transport: Transport, ns: str,
-                 radio_filter: bool = True) -> None:
+                 radio_filter: bool = True, watch_liveliness: bool = True) -> None:
         self.cores = {c.rid: c for c in cores}
         self.transport = transport
         self.ns = ns
         self.radio_filter = radio_filter
+        self.watch_liveliness = watch_liveliness
+        self._clocks: dict[int, _StepClock] = {r: _StepClock() for r in self.cores}
+        self._lead = min(self.cores)
         self.drops = DropLog(f"agents{sorted(self.cores)[:3]}")
         self.stats = HostStats()
         self._links: dict[int, tuple[int, frozenset[int]]] = {}
@@ -56,6 +90,7 @@ class AgentHost:
         self._deadline: dict[int, int] = {}
         self._inbox: asyncio.Queue[tuple[str, Sample]] = asyncio.Queue()
         self._subs: list[Subscription] = []
+        self._alive_sub: LivelinessSubscription | None = None
         self._pumps: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
         self._tokens: list[object] = []
@@ -71,6 +106,10 @@ class AgentHost:
             sub = await self.transport.subscribe(expr)
             self._subs.append(sub)
             self._pumps.append(asyncio.create_task(self._pump(kind, sub)))
+        if self.watch_liveliness:
+            alive = await self.transport.subscribe_liveliness(keyexpr.all_alive(self.ns), history=False)
+            self._alive_sub = alive
+            self._pumps.append(asyncio.create_task(self._watch(alive)))
         for rid in self.cores:
             self._tokens.append(await self.transport.declare_token(keyexpr.alive(self.ns, rid)))
 
@@ -80,6 +119,18 @@ class AgentHost:
                 s = await sub.get()
                 self._inbox.put_nowait((kind, s))
 
+    async def _watch(self, sub: LivelinessSubscription) -> None:
+        with contextlib.suppress(Exception):
+            while True:
+                ev = await sub.get()
+                rid = keyexpr.parse_rid(ev.key, "alive")
+                if not ev.alive and rid is not None and rid not in self.cores:
+                    self.stats.peers_lost += 1
+                    log.warning("robot %d left (its liveliness token is gone)", rid)
+                    for r in self.cores:
+                        self._pending.append((r, core.PeerLost(rid)))
+                    self._inbox.put_nowait(("", Sample("", b"")))  # wake the loop
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -88,6 +139,8 @@ class AgentHost:
             t.cancel()
         for s in self._subs:
             s.close()
+        if self._alive_sub is not None:
+            self._alive_sub.close()
         for tok in self._tokens:
             undeclare = getattr(tok, "undeclare", None)
             if callable(undeclare):
@@ -98,13 +151,12 @@ class AgentHost:
 
     async def run(self, steps: int | None = None) -> None:
         """Serve until every local robot finished ``steps`` steps (or :meth:`stop`)."""
-        loop = asyncio.get_running_loop()
         while not self._stop.is_set():
             if steps is not None and all(self.stats.steps_done.get(r, -1) >= steps - 1 for r in self.cores):
                 return
             timeout = None
-            if self._deadline:
-                timeout = max(0.0, min(self._deadline.values()) / 1e9 - loop.time())
+            if self._deadline:  # round up: a float clock must not wake a hair before the deadline
+                timeout = max(0.0, (min(self._deadline.values()) - self._now_ns()) / 1e9) + _CLOCK_SLACK_S
             try:
                 kind, sample = await asyncio.wait_for(self._inbox.get(), timeout)
             except TimeoutError:
@@ -112,14 +164,16 @@ class AgentHost:
             t0 = time.perf_counter()
             now = self._now_ns()
             if sample is not None:
-                self._on_sample(kind, sample, now)
+                if kind:
+                    self._on_sample(kind, sample, now)
                 while not self._inbox.empty():
                     k2, s2 = self._inbox.get_nowait()
-                    self._on_sample(k2, s2, now)
+                    if k2:
+                        self._on_sample(k2, s2, now)
             for rid, dl in list(self._deadline.items()):
-                if dl <= self._now_ns():
+                if dl <= self._now_ns() + _CLOCK_SLACK_NS:
                     del self._deadline[rid]
-                    await self._feed(rid, core.Tick(self._now_ns()))
+                    await self._feed(rid, core.Tick(max(dl, self._now_ns())))
             await self._flush()
             self.stats.busy_s += time.perf_counter() - t0
 
@@ -130,6 +184,13 @@ class AgentHost:
         if rid is None:
             self.drops.drop(sample.key, "bad_key")
             return
+        if kind in ("obs", "links"):
+            if rid not in self.cores:
+                return  # another process's robot: not even decoded
+        else:
+            step = codec.peek_step(sample.payload)
+            if step is not None and not self._wanted(rid, step):
+                return  # no robot here is in range of the sender (or it is too old): skip the full decode
         expected: type[wire.Message] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
                                         "tree": wire.TreeMsg, "admm": wire.AdmmMsg}[kind]
         try:
@@ -176,14 +237,53 @@ class AgentHost:
             if not self.radio_filter or rid in known[1]:
                 self._pending.append((r, ev))
 
+    def _wanted(self, sender: int, step: int) -> bool:
+        """Would any local robot take (or hold) a ``step`` message of ``sender``? Mirrors the routing above."""
+        for r in self.cores:
+            if r == sender:
+                continue
+            known = self._links.get(r)
+            if known is None or (known[0] < step and step - known[0] <= _STEP_WINDOW):
+                return True
+            if known[0] == step and (not self.radio_filter or sender in known[1]):
+                return True
+        return False
+
     async def _flush(self) -> None:
-        pend, self._pending = self._pending, []
-        for rid, ev in pend:
-            await self._feed(rid, ev)
+        """Hand each robot everything that arrived for it, as one batch (in arrival order)."""
+        while self._pending:
+            pend, self._pending = self._pending, []
+            batches: dict[int, list[core.Event]] = defaultdict(list)
+            for rid, ev in pend:
+                batches[rid].append(ev)
+            now = self._now_ns()
+            for rid in sorted(batches):
+                await self._execute(rid, self._handle(rid, batches[rid], now))
 
     async def _feed(self, rid: int, ev: core.Event) -> None:
-        effects = self.cores[rid].handle(ev, self._now_ns())
-        await self._execute(rid, effects)
+        await self._execute(rid, self._handle(rid, [ev], self._now_ns()))
+
+    def _handle(self, rid: int, events: list[core.Event], now_ns: int) -> list[core.Effect]:
+        """Step one core, accounting its compute time and phase changes (timing diagnostics)."""
+        c = self.cores[rid]
+        t0 = time.perf_counter()
+        effects = last = c.handle_many(events, now_ns)
+        # A round that just completed may find the next round's messages already buffered (a fast neighbour
+        # sent them before our last missing message of this round came): advance again until no new round
+        # starts, or the robot would sit on complete input until its deadline.
+        while any(isinstance(e, core.Publish) and e.kind in ("tree", "admm") for e in last):
+            last = c.handle_many((), now_ns)
+            effects = effects + last
+        t1 = time.perf_counter()
+        step = -1 if c.s is None else c.s.step
+        clock = self._clocks[rid]
+        if step != clock.step:
+            self._clocks[rid] = clock = _StepClock(step=step, phase=c.phase, since=t0)
+        elif c.phase != clock.phase:
+            clock.phase_s[clock.phase] += t0 - clock.since
+            clock.phase, clock.since = c.phase, t0
+        clock.compute_s += t1 - t0
+        return effects
 
     # ----------------------------------------------------------------------------------- sending
     async def _execute(self, rid: int, effects: list[core.Effect]) -> None:
@@ -193,7 +293,8 @@ class AgentHost:
             elif isinstance(eff, core.CommandOut):
                 self._deadline.pop(rid, None)
                 edges = self.cores[rid].enforced_tree()
-                msg: wire.Message = conv.command_to_wire(rid, eff, edges)
+                self.stats.published_by[rid] += 1
+                msg: wire.Message = conv.command_to_wire(rid, self._with_host_diag(rid, eff), edges)
                 await self.transport.publish(keyexpr.cmd(self.ns, rid), codec.encode(msg), QoS.PROTOCOL)
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
@@ -206,6 +307,15 @@ class AgentHost:
                     msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
                 await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
                 self.stats.published += 1
+                self.stats.published_by[rid] += 1
+
+    def _with_host_diag(self, rid: int, eff: core.CommandOut) -> core.CommandOut:
+        clock = self._clocks[rid]
+        diag = {**eff.diag, **clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
+        if rid == self._lead:
+            diag["host_bad_dropped"] = float(self.drops.total)
+            diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
+        return dataclasses.replace(eff, diag=diag)
 
 
 def _sender(ev: core.Event) -> int:

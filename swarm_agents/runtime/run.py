@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from sim_server import figures
 from sim_server.recording import McapRecorder, scenario_meta
 from sim_server.rundir import RunDirWriter, RunMeta, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
@@ -61,6 +60,8 @@ class RunOptions:
     progress: bool = True
     round_timeout_ms: float = 2000.0
     control_overrides: tuple[tuple[str, Any], ...] = ()
+    realtime_hz: float | None = None
+    step_deadline_s: float = 60.0
 
 
 @dataclass
@@ -76,6 +77,13 @@ class Prepared:
 
 def prepare(opts: RunOptions) -> Prepared:
     """Validate options, load the scenario and config, create the run directory."""
+    p = load(opts)
+    p.out.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def load(opts: RunOptions) -> Prepared:
+    """Validate options and load the scenario and config (what an agent process needs); creates nothing."""
     if opts.method not in METHODS:
         raise RunError(f"--method: must be one of {', '.join(METHODS)}, got {opts.method!r}")
     if opts.robots is not None and opts.robots < 2:
@@ -96,10 +104,20 @@ def prepare(opts: RunOptions) -> Prepared:
                            duplicate=opts.duplicate)
     except ValueError as exc:
         raise RunError(f"fault options: {exc}") from None
+    try:
+        SimSettings(steps=scenario.world.steps, step_deadline_s=opts.step_deadline_s, realtime_hz=opts.realtime_hz)
+    except ValueError as exc:
+        raise RunError(f"--{str(exc).replace('_', '-')}") from None
+    if not opts.round_timeout_ms > 0:
+        raise RunError(f"--round-timeout-ms: must be > 0, got {opts.round_timeout_ms}")
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = opts.out or Path("runs") / f"{scenario.name}-{opts.method}-s{opts.seed}-{stamp}"
-    out.mkdir(parents=True, exist_ok=True)
     return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults)
+
+
+def sim_settings(p: Prepared) -> SimSettings:
+    """The sim server's pacing for this run (lockstep unless ``realtime_hz``)."""
+    return SimSettings(steps=p.steps, step_deadline_s=p.opts.step_deadline_s, realtime_hz=p.opts.realtime_hz)
 
 
 def make_cores(p: Prepared, rids: list[int]) -> list[AgentCore]:
@@ -122,7 +140,7 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
         recorder.write_step(rec, rec.telemetry)
         progress.update(rec)
 
-    sim = SimServer(p.scenario, p.opts.seed, sim_t, ns, SimSettings(steps=p.steps), writer, on_step=on_step)
+    sim = SimServer(p.scenario, p.opts.seed, sim_t, ns, sim_settings(p), writer, on_step=on_step)
     writer.write_run_json({"namespace": ns, "transport": "memory", "endpoints": [], "robot_ids": list(range(
         len(p.groups))), "scenario": p.scenario.name, "method": p.opts.method, "seed": p.opts.seed})
     host: AgentHost | None = None
@@ -178,6 +196,7 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
     diag_keys = ("tree_fallback", "half_split_partners", "timeouts", "anchored", "admm_rounds")
     fallbacks = {k: int(sum(1 for r in records if any(d.get(k, 0) for d in r.diags.values())))
                  for k in diag_keys}
+    deadlines_fired = int(sum(d.get("timeouts", 0) for r in records for d in r.diags.values()))
     meta = RunMeta(scenario=p.scenario.name, method=p.opts.method, transport=transport, seed=p.opts.seed,
                    n_robots=len(p.groups), messages_sent=int(stats.get("messages_sent", 0)),
                    bad_messages_dropped=int(stats.get("bad_messages_dropped", 0)),
@@ -187,9 +206,12 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),
                        "fallback_steps": fallbacks,
+                       "round_deadlines_fired": deadlines_fired,
                        "admm_rounds_median": _median([max((d.get("admm_rounds", 0) for d in r.diags.values()),
                                                           default=0) for r in records]),
                        "faults": dataclasses.asdict(p.faults) if not p.faults.is_noop else None,
+                       **_nees_summary(records),
+                       **dict(stats.get("extra", {})),
                    })
     final = records[-1].truth_after if records else np.zeros((len(p.groups), 2))
     summary = summarize([r.metrics for r in records], [r.extras for r in records], meta, final)
@@ -200,6 +222,8 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
 
 
 def render_figures(p: Prepared, records: list[StepRecord], at: tuple[int, ...] | None = None) -> None:
+    from sim_server import figures  # matplotlib: only when figures are asked for
+
     fig_dir = p.out / "figures"
     fig_dir.mkdir(exist_ok=True)
     names = [g.name for g in p.scenario.groups]
@@ -215,6 +239,16 @@ def render_figures(p: Prepared, records: list[StepRecord], at: tuple[int, ...] |
 
     figures.fig3_metrics({p.opts.method: load_metrics_csv(p.out / "metrics.csv")}, fig_dir / "fig3_metrics.png",
                          title=f"{p.scenario.name} seed {p.opts.seed}")
+
+
+def _nees_summary(records: list[StepRecord]) -> dict[str, float | None]:
+    """Estimator consistency over the run: mean and worst NEES, and the mean of the per-step means."""
+    allv = np.concatenate([r.nees for r in records]) if records else np.zeros(0)
+    if not allv.size:
+        return {"nees_mean": None, "nees_max": None, "nees_step_mean_max": None}
+    step_means = [float(np.mean(r.nees)) for r in records if r.nees.size]
+    return {"nees_mean": float(np.mean(allv)), "nees_max": float(np.max(allv)),
+            "nees_step_mean_max": float(np.max(step_means))}
 
 
 def _median(v: list[float]) -> float | None:
@@ -238,4 +272,4 @@ def config_error_exit(exc: Exception) -> int:
     return 2
 
 
-__all__ = ["ConfigError", "RunError", "RunOptions", "finish", "prepare", "run_memory"]
+__all__ = ["ConfigError", "RunError", "RunOptions", "finish", "load", "prepare", "run_memory", "sim_settings"]

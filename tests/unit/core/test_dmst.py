@@ -20,8 +20,10 @@ from hypothesis import strategies as st
 from swarm_agents.core.dmst import NodeRecord, TreeProtocol, TreeRound, flood_sync
 from swarm_agents.core.tree import lct
 
+Instance = tuple[list[NodeRecord], dict[tuple[int, int], float], list[int]]
 
-def geometric(n: int, seed: int, radius: float = 0.5) -> tuple[list[NodeRecord], dict[tuple[int, int], float], list[int]]:
+
+def geometric(n: int, seed: int, radius: float = 0.5) -> Instance:
     rng = np.random.default_rng(seed)
     side = 0.25 * np.sqrt(n)
     x = rng.uniform(0, side, (n, 2))

@@ -1,0 +1,130 @@
+"""The robot-side processes: ``swarm agent`` (one or more AgentCores in an AgentHost) and ``swarm planner``
+(the central planner for the centralised methods), each on its own Zenoh session.
+
+Start-up order matters: every subscription (the host's data and liveliness subscriptions, and
+``<ns>/ctl/stop``) is declared before the robots' liveliness tokens, so when the sim has seen a robot's token
+it has also seen that robot's subscriptions (Zenoh sends declarations in order on a link) and its step-0
+observation cannot be lost. The process serves until the sim publishes ``ctl/stop`` at the end of the run
+(so that the last messages of the last step are flushed before the session closes), or until
+``linger_s`` after its robots finished the run's steps if that message never comes.
+
+Kept out: the step logic (:class:`AgentHost`, :class:`PlannerNode`, the pure core).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from transport import codec, keyexpr
+from transport import messages as wire
+from transport.base import Subscription, Token, Transport
+from transport.fault import FaultyTransport
+from transport.keyexpr import is_agent_to_agent
+
+from .host import AgentHost
+from .node import NetOptions, format_ids, open_zenoh
+from .planner_node import PlannerNode
+from .run import RunError, RunOptions, load, make_cores
+
+log = logging.getLogger("swarm_agents.agent_node")
+STOP = "stop"
+
+
+async def wait_for_stop(sub: Subscription) -> None:
+    """Return when a valid ``ctl/stop`` Control message arrives (anything else on the key is ignored)."""
+    while True:
+        sample = await sub.get()
+        with contextlib.suppress(codec.DecodeError):
+            if codec.decode(sample.payload, wire.Control).kind == STOP:
+                return
+
+
+async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions, ns: str,
+                         linger_s: float = 30.0) -> int:
+    """Serve robots ``ids`` of the run described by ``opts`` (``dec-lct``) until the sim stops the run."""
+    p = load(opts)
+    if opts.method != "dec-lct":
+        raise RunError(f"--method {opts.method} is centralised: run `swarm planner` instead of agents")
+    n = len(p.groups)
+    bad = [i for i in ids if i >= n]
+    if not ids or bad:
+        raise RunError(f"--ids: robots {bad or 'none'} do not exist (the scenario has robots 0-{n - 1})")
+    zt = await open_zenoh(net)
+    host: AgentHost | None = None
+    try:
+        stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
+        node_t: Transport = zt
+        if not p.faults.is_noop:
+            node_t = FaultyTransport(zt, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent)
+        host = AgentHost(make_cores(p, list(ids)), node_t, ns)
+        await host.start()  # subscriptions first, liveliness tokens last
+        print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
+              file=sys.stderr, flush=True)
+        worker = asyncio.create_task(host.run())
+        await _serve_until_stop(worker, stop_sub, lambda: _all_done(host, p.steps), linger_s)
+        return 0
+    finally:
+        if host is not None:
+            host.stop()
+            await host.close()
+        await zt.close()
+
+
+def _all_done(host: AgentHost, steps: int) -> bool:
+    return all(host.stats.steps_done.get(r, -1) >= steps - 1 for r in host.cores)
+
+
+async def _serve_until_stop(worker: asyncio.Task[Any], stop_sub: Subscription, done: Callable[[], bool],
+                            linger_s: float) -> None:
+    """Until ``ctl/stop``; once ``done()`` (or the worker returned), at most ``linger_s`` more."""
+    stopper = asyncio.create_task(wait_for_stop(stop_sub))
+    try:
+        while True:
+            finished, _ = await asyncio.wait({worker, stopper}, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
+            if stopper in finished:
+                return
+            if worker in finished:
+                exc = worker.exception()
+                if exc is not None:
+                    raise exc
+                break
+            if done():
+                break
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(stopper), linger_s)
+        if not stopper.done():
+            log.warning("no stop from the sim within %.0f s of the last step; exiting", linger_s)
+    finally:
+        for t in (worker, stopper):
+            t.cancel()
+        for t in (worker, stopper):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+
+
+async def run_planner_node(opts: RunOptions, net: NetOptions, ns: str, linger_s: float = 30.0) -> int:
+    """The central planner for a centralised method: every observation in, every command out."""
+    p = load(opts)
+    if opts.method == "dec-lct":
+        raise RunError("--method dec-lct is decentralised: run `swarm agent` processes instead of the planner")
+    zt = await open_zenoh(net)
+    tokens: list[Token] = []
+    try:
+        stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
+        planner = PlannerNode(p.cfg, opts.method, p.groups, zt, ns)
+        await planner.start()
+        tokens = [await zt.declare_token(keyexpr.alive(ns, r)) for r in range(len(p.groups))]
+        print(f"swarm planner: {opts.method} for robots 0-{len(p.groups) - 1} up in {ns}", file=sys.stderr,
+              flush=True)
+        worker = asyncio.create_task(planner.run(p.steps))
+        await _serve_until_stop(worker, stop_sub, lambda: False, linger_s)
+        return 0
+    finally:
+        for tok in tokens:
+            tok.undeclare()
+        await zt.close()

@@ -1,0 +1,160 @@
+"""``swarm bench runtime``: steps per second of the Zenoh runtime against the raw Zenoh exchange round.
+
+Measured in one run, on this machine: paper48 dec-lct (lockstep) with 48 single-agent processes, with the
+48 agents packed in 4 processes, and over the in-memory bus (one process, no transport); the per-step
+breakdown from the agents' timing diagnostics (beacon, tree rounds, ADMM iterations, compute vs waiting,
+median over steps of the swarm's slowest robot); the raw exchange round (:mod:`exchange`) among the same
+number of processes with the same neighbour graph (paper48's radio graph at step 0), and the ratio of our
+per-message-round time (the slowest robot's phase time / its message rounds) to it; the peak RSS of an agent
+process. Steps are kept small so that the default bench stays under ~10 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sim_server.radio import links, neighbors_of
+from sim_server.recording import read_steps
+from sim_server.scenario import initial_positions, load_scenario
+from transport.keyexpr import fresh_namespace
+
+from .launcher import LaunchOptions, Swarm, Topology, chunks, free_port, run_zenoh
+from .node import format_ids
+from .run import RunOptions, run_memory
+
+
+@dataclass(frozen=True)
+class Layout:
+    label: str
+    per_process: int | None  # None: in-memory bus
+    steps: int
+
+
+def radio_graph(scenario: str) -> dict[int, list[int]]:
+    """The scenario's radio neighbours at step 0."""
+    sc = load_scenario(scenario)
+    nb = neighbors_of(links(initial_positions(sc), sc.radio.range_m), sc.n_robots)
+    return {i: nb[i] for i in range(sc.n_robots)}
+
+
+def raw_exchange(graph: dict[int, list[int]], per_process: int, rounds: int, topology: Topology = "router",
+                 selective: bool = True, warmup: int = 20) -> dict[str, float]:
+    """Mean raw exchange round (s) among ``ceil(N / per_process)`` processes, and their peak RSS (MB)."""
+    ns = fresh_namespace(prefix="bench")
+    entry = f"tcp/127.0.0.1:{free_port()}"
+    with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
+        swarm = Swarm(LaunchOptions().python, Path(tmp), grace_s=2.0)
+        try:
+            if topology == "router":
+                swarm.start("router", ["router", "--listen", entry])
+                net = ["--mode", "client", "--connect", entry]
+            else:
+                net = ["--mode", "peer", "--listen", "tcp/127.0.0.1:0", "--connect", entry]
+            graph_json = json.dumps(graph)
+            procs = []
+            for k, ids in enumerate(chunks(len(graph), per_process)):
+                extra = ["--listen", entry] if topology == "peer" and k == 0 else []
+                node_net = (["--mode", "peer", *extra] if extra else net)
+                procs.append(swarm.start(f"exchange-{format_ids(ids)}", [
+                    "--ids", format_ids(ids), "--graph", graph_json, "--rounds", str(rounds), "--warmup",
+                    str(warmup), "--namespace", ns, *node_net, *(["--selective"] if selective else [])],
+                    module="swarm_agents.runtime.exchange"))
+            results = _collect(procs, timeout_s=300.0)
+        finally:
+            swarm.close()
+    return {"round_s": statistics.median(r["round_s"] for r in results),
+            "peak_rss_mb": max(r["peak_rss_mb"] for r in results)}
+
+
+def _collect(procs: list[Any], timeout_s: float) -> list[dict[str, Any]]:
+    deadline = time.monotonic() + timeout_s
+    out: dict[str, dict[str, Any]] = {}
+    while len(out) < len(procs):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"raw exchange: only {len(out)}/{len(procs)} processes finished")
+        for c in procs:
+            if c.name in out:
+                continue
+            if c.proc.poll() is not None:
+                raise RuntimeError(f"raw exchange process {c.name} exited: {c.tail()}")
+            for line in c.log.read_text().splitlines():
+                if line.startswith("{"):
+                    out[c.name] = json.loads(line)
+        time.sleep(0.1)
+    return list(out.values())
+
+
+def breakdown(run_dir: Path) -> dict[str, float]:
+    """Median over steps of the slowest robot's phase times and message rounds (from the recording)."""
+    rows: dict[str, list[float]] = {k: [] for k in ("beacon", "tree", "admm", "compute", "wait", "rounds",
+                                                      "per_round", "tree_rounds", "admm_rounds")}
+    for s in read_steps(run_dir):
+        diags = s["diags"]
+        if not diags:
+            continue
+        slow = max(diags.values(), key=lambda d: float(d.get("t_beacon_s", 0)) + float(d.get("t_tree_s", 0))
+                   + float(d.get("t_admm_s", 0)))
+        phase = float(slow.get("t_beacon_s", 0)) + float(slow.get("t_tree_s", 0)) + float(slow.get("t_admm_s", 0))
+        rounds = 1 + float(slow.get("tree_rounds", 0)) + float(slow.get("admm_rounds", 0))
+        rows["beacon"].append(float(slow.get("t_beacon_s", 0)))
+        rows["tree"].append(float(slow.get("t_tree_s", 0)))
+        rows["admm"].append(float(slow.get("t_admm_s", 0)))
+        rows["compute"].append(float(slow.get("t_compute_s", 0)))
+        rows["wait"].append(float(slow.get("t_wait_s", 0)))
+        rows["rounds"].append(rounds)
+        rows["tree_rounds"].append(float(slow.get("tree_rounds", 0)))
+        rows["admm_rounds"].append(float(slow.get("admm_rounds", 0)))
+        rows["per_round"].append(phase / rounds)
+    return {k: statistics.median(v) if v else math.nan for k, v in rows.items()}
+
+
+def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | None = None) -> str:
+    steps = steps or (5 if quick else 20)
+    rounds = rounds or (60 if quick else 200)
+    graph = radio_graph("paper48")
+    n = len(graph)
+    degree = statistics.mean(len(v) for v in graph.values())
+    layouts = [Layout("48 agent processes", 1, max(3, steps // 2)), Layout("48 agents in 4 processes", 12, steps),
+               Layout("in-memory bus (1 process)", None, steps)]
+    lines = [f"paper48 dec-lct, lockstep, seed 0; radio graph mean degree {degree:.1f}; router topology, clients",
+             "",
+             "| layout | steps | steps/s | swarm up s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | compute ms "
+             "| wait ms | per-round ms | raw round ms | ratio | peak RSS/agent proc MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lay in layouts:
+        with tempfile.TemporaryDirectory(prefix="swarm-bench-run-") as tmp:
+            out = Path(tmp) / "run"
+            opts = RunOptions(scenario="paper48", steps=lay.steps, out=out, progress=False,
+                              round_timeout_ms=30000.0 if lay.per_process else 2000.0)
+            t0 = time.perf_counter()
+            if lay.per_process is None:
+                summary = run_memory(opts)
+            else:
+                summary = run_zenoh(opts, LaunchOptions(agents_per_process=lay.per_process))
+            total_s = time.perf_counter() - t0
+            b = breakdown(out)
+        wall = float(summary.get("wall_s") or total_s)
+        rate = lay.steps / wall
+        raw_ms, ratio = "-", "-"
+        if lay.per_process is not None:
+            raw = raw_exchange(graph, lay.per_process, rounds)
+            raw_ms = f"{raw['round_s'] * 1e3:.2f}"
+            ratio = f"{b['per_round'] / raw['round_s']:.1f}x"
+        rss = summary.get("agent_peak_rss_mb")
+        lines.append(
+            f"| {lay.label} | {lay.steps} | {rate:.2f} | {summary.get('swarm_up_s', 0.0):.1f} | "
+            f"{b['beacon'] * 1e3:.0f} | {b['tree'] * 1e3:.0f} ({b['tree_rounds']:.0f}) | "
+            f"{b['admm'] * 1e3:.0f} ({b['admm_rounds']:.0f}) | {b['compute'] * 1e3:.0f} | {b['wait'] * 1e3:.0f} | "
+            f"{b['per_round'] * 1e3:.2f} | {raw_ms} | {ratio} | {rss if rss is None else f'{rss:.0f}'} |")
+    lines += ["", f"raw round: {rounds} rounds of one {200}-byte message per node, each node waiting for every "
+              "neighbour's, same processes and graph, measured right after the run; per-round = (beacon + tree + "
+              "ADMM time) / (1 + tree rounds + ADMM rounds) of the slowest robot, median over steps. "
+              f"{n} robots."]
+    return "\n".join(lines)

@@ -1,0 +1,285 @@
+"""``swarm run --transport zenoh``: one run as real processes on this machine, over Zenoh on loopback.
+
+Theory of operation. The launcher validates the options (:func:`run.prepare`: a bad option fails here,
+before anything starts), picks a namespace and a free port on 127.0.0.1 (or ``--listen``), and starts the
+children, each ``python -m swarm_agents.cli <role> ...`` in its own session (process group):
+
+- ``topology="router"``: a ``swarm router`` listening on the endpoint; the sim and the agent processes are
+  Zenoh clients of it (measured fastest to form and lightest at idle for many processes on a small machine);
+- ``topology="peer"``: no router; the sim listens on the endpoint, the agents are peers that connect to it
+  and mesh with each other through gossip (each listens on a free loopback port).
+
+Robots are packed ``agents_per_process`` to a process; the centralised methods run one ``swarm planner``
+instead. The sim process waits for every robot's liveliness token, writes ``run.json``, shows progress on
+stderr (inherited), records ``metrics.csv`` / ``recording.mcap`` per step, tells the agents to stop, and
+writes ``summary.json``; the launcher returns that summary. Children's output goes to ``<out>/logs/``.
+
+Shutdown: on completion the agents exit on the sim's stop message and the router is terminated; on an
+error, Ctrl-C or SIGTERM every child's process group gets SIGTERM, then SIGKILL after a grace period, and is
+reaped in a ``finally``. Children also get SIGTERM from the kernel if the launcher itself dies
+(``PR_SET_PDEATHSIG``), so no process outlives a run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any, Literal
+
+from transport.keyexpr import fresh_namespace, validate_namespace
+
+from .node import CHILD_ENV, format_ids, set_parent_death_signal
+from .run import RunError, RunOptions, prepare
+
+Topology = Literal["router", "peer"]
+DEFAULT_TOPOLOGY: Topology = "router"
+DEFAULT_PROCESSES = 4
+"""Agent processes when ``agents_per_process`` is not given (see ``auto_agents_per_process``)."""
+
+
+class LaunchError(RuntimeError):
+    """A child process failed; ``code`` is the exit code ``swarm run`` should return."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class LaunchOptions:
+    """How ``swarm run --transport zenoh`` lays the run out in processes (see the module docstring).
+
+    ``listen``: the endpoint outside sessions connect to (the router's, or the sim's in the peer topology);
+    default a free port on 127.0.0.1. ``agents_per_process``: None packs the robots into
+    ``DEFAULT_PROCESSES`` processes.
+    """
+
+    topology: Topology = DEFAULT_TOPOLOGY
+    agents_per_process: int | None = None
+    namespace: str | None = None
+    listen: tuple[str, ...] = ()
+    wait_agents_s: float = 180.0
+    lease_ms: int = 3000
+    grace_s: float = 5.0
+    python: str = sys.executable
+
+    def __post_init__(self) -> None:
+        if self.topology not in ("router", "peer"):
+            raise RunError(f"--topology: must be router or peer, got {self.topology!r}")
+        if self.agents_per_process is not None and self.agents_per_process < 1:
+            raise RunError(f"--agents-per-process: must be >= 1, got {self.agents_per_process}")
+        if self.namespace is not None:
+            try:
+                validate_namespace(self.namespace)
+            except ValueError as exc:
+                raise RunError(f"--namespace: {exc}") from None
+        if not self.wait_agents_s > 0:
+            raise RunError(f"--wait-agents-s: must be > 0, got {self.wait_agents_s}")
+
+
+def auto_agents_per_process(n_robots: int) -> int:
+    """Robots per agent process by default: ``DEFAULT_PROCESSES`` processes (fewer for small swarms)."""
+    return max(1, math.ceil(n_robots / DEFAULT_PROCESSES))
+
+
+def chunks(n_robots: int, per_process: int) -> list[tuple[int, ...]]:
+    """Robot ids 0..n-1 in consecutive groups of ``per_process``."""
+    return [tuple(range(i, min(i + per_process, n_robots))) for i in range(0, n_robots, per_process)]
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago on ``host``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def experiment_argv(opts: RunOptions) -> list[str]:
+    """The options every role shares (the experiment), as role-command arguments."""
+    out = ["--scenario", opts.scenario, "--method", opts.method, "--seed", str(opts.seed),
+           "--round-timeout-ms", repr(opts.round_timeout_ms)]
+    for flag, value in (("--robots", opts.robots), ("--steps", opts.steps), ("--estimator", opts.estimator),
+                        ("--sigma", opts.sigma), ("--cov-scale", opts.cov_scale)):
+        if value is not None:
+            out += [flag, str(value)]
+    for key, value in opts.control_overrides:
+        out += ["--control", f"{key}={json.dumps(value)}"]
+    return out
+
+
+def fault_argv(opts: RunOptions) -> list[str]:
+    return ["--drop", repr(opts.drop), "--delay-ms", repr(opts.delay_ms), "--jitter-ms", repr(opts.jitter_ms),
+            "--duplicate", repr(opts.duplicate)]
+
+
+@dataclass
+class Child:
+    """One started child process."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path | None
+
+    def tail(self, lines: int = 3) -> str:
+        """The last lines of the child's log (for error messages)."""
+        if self.log is None or not self.log.exists():
+            return ""
+        text = self.log.read_text(errors="replace").strip().splitlines()
+        return " | ".join(text[-lines:])
+
+
+class Swarm:
+    """The children of one run; ``close`` terminates and reaps every one of them (idempotent)."""
+
+    def __init__(self, python: str, log_dir: Path, grace_s: float) -> None:
+        self.python = python
+        self.log_dir = log_dir
+        self.grace_s = grace_s
+        self.children: list[Child] = []
+        self._files: list[IO[bytes]] = []
+
+    def start(self, name: str, argv: Sequence[str], inherit_stderr: bool = False,
+              module: str = "swarm_agents.cli") -> Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = self.log_dir / f"{name}.log"
+        fh = open(log, "wb")  # noqa: SIM115 (closed in close())
+        self._files.append(fh)
+        env = {**os.environ, **CHILD_ENV}
+        proc = subprocess.Popen([self.python, "-m", module, *argv], stdin=subprocess.DEVNULL,
+                                stdout=fh, stderr=None if inherit_stderr else subprocess.STDOUT, env=env,
+                                start_new_session=True, preexec_fn=set_parent_death_signal)
+        child = Child(name, proc, log)
+        self.children.append(child)
+        return child
+
+    def alive(self) -> list[Child]:
+        return [c for c in self.children if c.proc.poll() is None]
+
+    def terminate(self, children: Sequence[Child]) -> None:
+        """SIGTERM each child's process group, wait ``grace_s``, then SIGKILL what is left; reap all."""
+        for c in children:
+            _signal_group(c.proc, signal.SIGTERM)
+        deadline = time.monotonic() + self.grace_s
+        for c in children:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        for c in children:
+            _signal_group(c.proc, signal.SIGKILL)  # the group: also anything the child started
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=5.0)
+
+    def close(self) -> None:
+        self.terminate(self.children)
+        for fh in self._files:
+            fh.close()
+        self._files.clear()
+
+
+def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, sig)  # the child leads its own session: its pgid is its pid
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into KeyboardInterrupt while the swarm runs (so the ``finally`` reaps the children)."""
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str, Any]:
+    """Run one experiment as router + sim + agent processes over Zenoh; return summary.json's content.
+
+    Raises ``RunError`` for bad options and ``LaunchError`` when a child process fails.
+    """
+    launch = launch or LaunchOptions()
+    p = prepare(opts)
+    n = len(p.groups)
+    ns = launch.namespace or fresh_namespace()
+    entry = launch.listen or (f"tcp/127.0.0.1:{free_port()}",)
+    per = launch.agents_per_process or auto_agents_per_process(n)
+    groups = chunks(n, per) if opts.method == "dec-lct" else []
+    common = ["--namespace", ns, "--lease-ms", str(launch.lease_ms)]
+    if launch.topology == "router":
+        node_net = ["--mode", "client", *_each("--connect", entry)]
+        sim_net = node_net
+    else:
+        node_net = ["--mode", "peer", "--listen", "tcp/127.0.0.1:0", *_each("--connect", entry)]
+        sim_net = ["--mode", "peer", *_each("--listen", entry)]
+    info = {"topology": launch.topology, "agent_processes": len(groups) or 1,
+            "agents_per_process": per if groups else n}
+    sim_argv = ["sim", *experiment_argv(opts), *common, *sim_net, "--out", str(p.out),
+                "--wait-agents-s", repr(launch.wait_agents_s), "--step-deadline-s", repr(opts.step_deadline_s),
+                "--run-info", json.dumps(info)]
+    if opts.realtime_hz is not None:
+        sim_argv += ["--realtime", repr(opts.realtime_hz)]
+    if opts.figures:
+        sim_argv.append("--figures")
+    if not opts.progress:
+        sim_argv.append("--quiet")
+    if opts.progress:
+        layout = (f"{len(groups)} agent processes of up to {per} robots" if groups else "1 planner process")
+        print(f"swarm run: {p.scenario.name} {opts.method} over Zenoh ({launch.topology} topology, {layout}) on "
+              f"{', '.join(entry)}, namespace {ns}, run directory {p.out}", file=sys.stderr, flush=True)
+    swarm = Swarm(launch.python, p.out / "logs", launch.grace_s)
+    with _sigterm_as_interrupt():
+        try:
+            if launch.topology == "router":
+                swarm.start("router", ["router", *_each("--listen", entry), "--lease-ms", str(launch.lease_ms)])
+            sim = swarm.start("sim", sim_argv, inherit_stderr=True)
+            if groups:
+                for ids in groups:
+                    swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
+                                                             *experiment_argv(opts), *fault_argv(opts),
+                                                             *common, *node_net])
+            else:
+                swarm.start("planner", ["planner", *experiment_argv(opts), *common, *node_net])
+            _supervise(swarm, sim)
+        finally:
+            swarm.close()
+    return dict(json.loads((p.out / "summary.json").read_text()))
+
+
+def _each(flag: str, values: Sequence[str]) -> list[str]:
+    return [x for v in values for x in (flag, v)]
+
+
+def _supervise(swarm: Swarm, sim: Child) -> None:
+    """Wait for the sim; fail fast if another child dies first; then let the agents exit on their own."""
+    while sim.proc.poll() is None:
+        for c in swarm.children:
+            rc = c.proc.poll()
+            if c is not sim and rc is not None and rc != 0:
+                raise LaunchError(f"{c.name} process exited with code {rc}: {c.tail() or 'no output'} "
+                                  f"(logs in {swarm.log_dir})", 2 if rc == 2 else 1)
+        time.sleep(0.1)
+    rc = sim.proc.returncode
+    if rc != 0:
+        raise LaunchError(f"the sim process exited with code {rc} (see above; logs in {swarm.log_dir})",
+                          2 if rc == 2 else 1)
+    others = [c for c in swarm.children if c is not sim and c.name != "router"]
+    deadline = time.monotonic() + 15.0
+    while any(c.proc.poll() is None for c in others) and time.monotonic() < deadline:
+        time.sleep(0.05)
