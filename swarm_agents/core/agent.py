@@ -368,7 +368,7 @@ class AgentCore:
         proto = s.tree
         assert proto is not None
         if self.spec.tree == "lct":
-            return proto.enforced()
+            return proto.enforced(heard=[j for j in s.beacons if j in self._radio(s)])
         if s.step == 0 or not self.prev_tree:
             if self.spec.tree == "fixed-graph":
                 return tuple(canonical(self.rid, j) for j in proto.neighbours)

@@ -72,6 +72,12 @@ class CentralPlanner:
         edges = [e for e in problem.candidate_edges(x_hat, self.cfg.r_comm_m, links)
                  if e[0] in live_set and e[1] in live_set]
         tree, status, fell_back = self.select_tree(edges, x_hat, cov, u_nom, live_ids)
+        if links is not None and fell_back:
+            # a kept edge whose robots are out of radio range cannot be held by communication: same rule as
+            # the agents, which only couple with robots they hear
+            radio = {(min(a, b), max(a, b)) for a, b in links}
+            tree = tuple(e for e in tree if e in radio)
+            self.tree = tree
         rows = problem.build_rows(self.cfg, self.spec, x_hat, cov, edges, tree)
         res = self.qp.solve(rows, u_nom)
         return Plan(res.u, u_nom, tree, status, fell_back, res.status, rows.n_pair_rows)

@@ -137,12 +137,21 @@ class TreeProtocol:
         """Complete, our complete message sent, and every neighbour complete: nothing more to exchange."""
         return self.complete and self.sent_complete and not self.waiting_for()
 
-    def enforced(self) -> tuple[Edge, ...]:
-        """Incident edges to enforce this step (handshake rule of 5). Call when done or out of budget."""
+    def enforced(self, heard: Iterable[int] = ()) -> tuple[Edge, ...]:
+        """Incident edges to enforce this step (handshake rule of 5). Call when done or out of budget.
+
+        ``heard``: robots whose beacon arrived this step. A previous tree edge to a heard robot that is no
+        longer a graph neighbour (measured distance > R_c) stays enforced while the new tree is not agreed
+        (4.3 fallback, 9a: its connectivity rows only); it is dropped once this robot holds a valid new tree.
+        """
         prev = {e for e in self.previous if self.rid in e}
         new = set(self.adopted)
         new_ok = self.result is not None and self.result.status == "ok"
         out: set[Edge] = set()
+        if not new_ok:
+            nbrs = set(self.neighbours)
+            out.update(canonical(self.rid, j) for j in heard
+                       if j not in nbrs and canonical(self.rid, j) in prev)
         for nb in self.neighbours:
             e = canonical(self.rid, nb)
             both_complete = new_ok and self.neighbour_complete.get(nb, False)

@@ -7,7 +7,7 @@ time budget). Step 0 is solved from a cold start (copies / z from u_nom). Each l
 positions by dt * u* (the central answer) and draws fresh measurement noise (``noise_m``), and C-ADMM is
 warm-started from the previous step's values and duals. Both variants run with
 their spec rho (6.5 / 6.7) and default over-relaxation for a fixed budget, driven by
-:func:`swarm_agents.core.admm.run_sync`. A run counts the local iterations until max_i |u_i^(i) - u*_i| < 1e-3
+:func:`swarm_agents.core.admm_sync.run_sync`. A run counts the local iterations until max_i |u_i^(i) - u*_i| < 1e-3
 and the message rounds that took: k for one-exchange, 2k - 1 for two-exchange. A second table runs the
 streak stop (stop_streak = diameter + 2) at the smallest N and reports the rounds used and the error at the stop.
 
@@ -32,7 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarm_agents.core import problem, tree
-from swarm_agents.core.admm import DEFAULT_RELAXATION, AdmmAgent, AdmmWarm, SyncResult, run_sync
+from swarm_agents.core.admm import DEFAULT_RELAXATION, AdmmAgent, AdmmWarm
+from swarm_agents.core.admm_sync import SyncResult, run_sync
 from swarm_agents.core.config import AdmmVariant, ControlConfig, MethodSpec
 from swarm_agents.core.localqp import LocalQp
 from swarm_agents.core.problem import RowSet

@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from swarm_agents.core import problem, tree
-from swarm_agents.core.admm import AdmmAgent, AdmmPacket, AdmmProtocolError, SyncResult, run_sync
+from swarm_agents.core.admm import AdmmAgent, AdmmPacket, AdmmProtocolError
+from swarm_agents.core.admm_sync import SyncResult, run_sync
 from swarm_agents.core.barrier import octagon
 from swarm_agents.core.config import AdmmVariant, ControlConfig, MethodSpec
 from swarm_agents.core.localqp import LocalProblem, LocalQp, admm_constraints

@@ -1,0 +1,123 @@
+"""Closed-loop runs of the paper's experiment over the in-memory bus (ALGORITHMS.md 8, 9 item 10).
+
+The sim server (sim_server, its own metrics code) grades every method from the true positions; the
+references are the centralised solution of the same problem (central-lct) and the baselines. These are the
+long tests of the suite (a 250-step dec-lct run takes a few minutes on 2 cores); they run in `make test`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sim_server.rundir import load_metrics_csv
+from swarm_agents.runtime.run import RunOptions, run_memory
+
+pytestmark = pytest.mark.slow
+
+
+def _run(tmp: Path, **kw: Any) -> tuple[dict[str, Any], list[Any]]:
+    name = "-".join(f"{k}{v}" for k, v in sorted(kw.items()))
+    out = tmp / name
+    if not (out / "summary.json").exists():
+        run_memory(RunOptions(out=out, progress=False, transport="memory", **kw))
+    summary = json.loads((out / "summary.json").read_text())
+    return summary, load_metrics_csv(out / "metrics.csv")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("closed-loop")
+
+
+def _connected_every_step(rows: list[Any]) -> bool:
+    return all(r.lambda2 > 1e-9 and r.lambda2_min_subgroup > 1e-9 for r in rows)
+
+
+def test_central_lct_keeps_global_and_subgroup_connectivity_on_paper48(runs: Path) -> None:
+    summary, rows = _run(runs, method="central-lct", seed=0)
+    assert summary["steps_completed"] == 250 and len(rows) == 250
+    assert _connected_every_step(rows)
+
+
+def test_fixed_graph_stalls_at_least_twice_the_task_distance_of_central_lct(runs: Path) -> None:
+    central, _ = _run(runs, method="central-lct", seed=0)
+    fixed, _ = _run(runs, method="fixed-graph", seed=0)
+    assert fixed["final_task_distance"] >= 2.0 * central["final_task_distance"]
+
+
+def test_same_seed_gives_bit_identical_metrics(tmp_path: Path) -> None:
+    a = run_memory(RunOptions(method="central-lct", seed=3, steps=40, out=tmp_path / "a", progress=False,
+                              transport="memory"))
+    b = run_memory(RunOptions(method="central-lct", seed=3, steps=40, out=tmp_path / "b", progress=False,
+                              transport="memory"))
+    assert (tmp_path / "a" / "metrics.csv").read_bytes().split(b"\n")[0] == \
+        (tmp_path / "b" / "metrics.csv").read_bytes().split(b"\n")[0]
+    ra, rb = load_metrics_csv(tmp_path / "a" / "metrics.csv"), load_metrics_csv(tmp_path / "b" / "metrics.csv")
+    fields = ("safety_margin", "lambda2", "lambda2_min_subgroup", "perturbation", "task_distance")
+    assert [[getattr(r, f) for f in fields] for r in ra] == [[getattr(r, f) for f in fields] for r in rb]
+    assert a["final_positions"] == b["final_positions"]
+    c = run_memory(RunOptions(method="central-lct", seed=4, steps=40, out=tmp_path / "c", progress=False,
+                              transport="memory"))
+    assert c["final_positions"] != a["final_positions"]  # the seed matters
+
+
+def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
+    dec, rows = _run(runs, method="dec-lct", seed=0)
+    central, _ = _run(runs, method="central-lct", seed=0)
+    assert dec["steps_completed"] == 250
+    assert _connected_every_step(rows)
+    assert abs(dec["mean_perturbation"] - central["mean_perturbation"]) <= 0.10 * central["mean_perturbation"]
+
+
+def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
+    summary, rows = _run(runs, method="dec-lct", seed=0, drop=0.2, delay_ms=20.0, jitter_ms=10.0,
+                         round_timeout_ms=60.0)
+    assert summary["steps_completed"] == 250
+    assert summary["collisions"] == 0
+    assert _connected_every_step(rows)
+    assert summary["messages_dropped_by_fault"] > 0
+    fallbacks = summary["fallback_steps"]
+    assert fallbacks["timeouts"] > 0 and fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
+
+
+def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
+    """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
+    summary, rows = _run(runs, method="mccst", seed=0)
+    assert summary["steps_completed"] == 250
+    print(f"\nmccst seed 0: disconnected steps {summary['disconnected_steps']}, min lambda2 "
+          f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_kalman_scenario_is_collision_free_and_connected(runs: Path, seed: int) -> None:
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=seed)
+    assert summary["steps_completed"] == 250
+    assert summary["collisions"] == 0
+    assert all(r.safety_margin >= 0.0 for r in rows)
+    assert _connected_every_step(rows)
+    # the filter is consistent: mean NEES near the state dimension 2
+    assert 1.5 <= summary["nees_mean"] <= 2.6
+
+
+def test_raw_estimator_reproduces_the_paper_comparison(runs: Path) -> None:
+    """MCCST disconnects on at least one seed; the fixed graph stalls (raw estimator, paper48)."""
+    disconnects = []
+    for seed in (0, 1, 2):
+        s, _ = _run(runs, method="mccst", seed=seed)
+        disconnects.append(s["disconnected_steps"])
+    assert max(disconnects) > 0
+    central, _ = _run(runs, method="central-lct", seed=0)
+    fixed, _ = _run(runs, method="fixed-graph", seed=0)
+    assert fixed["final_task_distance"] > 2.0 * central["final_task_distance"]
+
+
+def test_smoke_48_robots_50_steps_dec_lct(tmp_path: Path) -> None:
+    s = run_memory(RunOptions(method="dec-lct", steps=50, out=tmp_path / "smoke", progress=False, transport="memory"))
+    rows = load_metrics_csv(tmp_path / "smoke" / "metrics.csv")
+    assert s["steps_completed"] == 50 and _connected_every_step(rows)
+    assert np.isfinite(np.asarray(s["final_positions"])).all()
