@@ -192,6 +192,9 @@ class SimServer:
             except TimeoutError:
                 break
             rid = keyexpr.parse_rid(sample.key, "cmd")
+            if rid is None:  # a key that names no robot: never someone's command
+                self.drops.drop(sample.key, "bad_key")
+                continue
             try:
                 msg = codec.decode(sample.payload, Command, key_rid=rid, step_window=(k, k))
             except codec.DecodeError as exc:

@@ -26,6 +26,10 @@ def _run(tmp: Path, **kw: Any) -> tuple[dict[str, Any], list[Any]]:
     if not (out / "summary.json").exists():
         run_memory(RunOptions(out=out, progress=False, transport="memory", **kw))
     summary = json.loads((out / "summary.json").read_text())
+    keys = ("collisions", "steps_negative_margin", "min_safety_margin", "min_lambda2", "min_lambda2_subgroup",
+            "disconnected_steps", "final_task_distance", "mean_perturbation", "infeasible_steps", "nees_mean",
+            "messages_dropped_by_fault", "fallback_steps", "wall_s")
+    print(f"\n[run {name}] " + ", ".join(f"{k}={summary.get(k)}" for k in keys))
     return summary, load_metrics_csv(out / "metrics.csv")
 
 

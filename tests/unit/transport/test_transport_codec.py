@@ -252,6 +252,45 @@ def test_mutated_valid_messages_only_ever_raise_decode_error(msg: Message, data:
     _decode_or_reason(msgpack.packb(wire, use_bin_type=True), key_rid=data.draw(st.none() | small_ids))
 
 
+def _mutated_payload(msg: Message, data: st.DataObject) -> bytes:
+    wire: dict[str, Any] = {"type": msg.TYPE, "v": msg.VERSION, **msg.to_wire()}
+    field = data.draw(st.sampled_from(sorted(wire)))
+    wire[field] = data.draw(msgpack_values)
+    return bytes(msgpack.packb(wire, use_bin_type=True))
+
+
+@settings(max_examples=400)
+@given(messages, st.data())
+def test_every_decoder_path_with_context_only_ever_raises_decode_error(msg: Message, data: st.DataObject) -> None:
+    """Every (payload, expected type, key sender id, step window) the receivers use: random bytes, random
+    msgpack, a mutated or an intact valid message; what is accepted satisfies every check asked for."""
+    payload = data.draw(
+        st.sampled_from(["bytes", "msgpack", "mutated", "valid"]).flatmap(
+            lambda how: st.binary(max_size=400) if how == "bytes"
+            else msgpack_values.map(lambda v: bytes(msgpack.packb(v, use_bin_type=True))) if how == "msgpack"
+            else st.just(encode(msg)) if how == "valid"
+            else st.just(b"")
+        )
+    )
+    if not payload:
+        payload = _mutated_payload(msg, data)
+    expected = data.draw(st.sampled_from([None, type(msg), *MESSAGE_TYPES.values()]))
+    key_rid = data.draw(st.none() | st.just(getattr(msg, "rid", 0)) | small_ids)
+    step = getattr(msg, "step", 0)
+    around = st.tuples(st.integers(0, step), st.integers(step, 2**63 - 1))
+    window = data.draw(st.none() | around | st.tuples(steps, steps))
+    try:
+        got = decode(payload, expected, key_rid=key_rid, step_window=window)
+    except DecodeError as exc:
+        assert exc.reason in REASONS
+        return
+    assert expected is None or type(got) is expected
+    assert key_rid is None or getattr(got, "rid", None) == key_rid
+    assert window is None or window[0] <= getattr(got, "step", -1) <= window[1]
+    step_seen = peek_step(payload)
+    assert step_seen is None or step_seen == getattr(got, "step", None)
+
+
 # ---------------------------------------------------------------------------------------------- rejections
 
 
