@@ -181,6 +181,7 @@ class AgentCore:
         self.lost: set[int] = set()
         self.dropped_stale = 0
         self.abandoned = 0
+        self.last_beacons: dict[int, BeaconIn] = {}
         self._future: dict[int, list[Event]] = defaultdict(list)
         self._tree_buf: dict[int, dict[int, TreeRound]] = defaultdict(dict)
         self._admm_buf: dict[int, dict[int, AdmmPacket]] = defaultdict(dict)
@@ -246,6 +247,7 @@ class AgentCore:
         elif isinstance(ev, BeaconIn):
             if s.links is None or ev.sender in s.links.neighbors:
                 s.beacons[ev.sender] = ev
+                self.last_beacons[ev.sender] = ev
         elif isinstance(ev, TreeIn):
             self._tree_buf[ev.msg.round][ev.msg.sender] = ev.msg
         elif isinstance(ev, AdmmIn):
@@ -298,7 +300,7 @@ class AgentCore:
             return self._finish(s, s.u_nom, {})
         beacon = BeaconOut(s.step, s.x_hat, s.cov, s.u_nom, self.group,
                            tuple(e for e in self.prev_tree if self.rid in e))
-        return [Publish("beacon", s.step, beacon)]
+        return [Publish("beacon", s.step, beacon)] * self.cfg.beacon_copies
 
     def _beacons_in(self, s: _StepState) -> bool:
         return all(j in s.beacons for j in self._radio(s))
@@ -313,6 +315,23 @@ class AgentCore:
         for j, b in s.beacons.items():
             x[j], c[j], u[j] = b.x_hat, b.cov, b.u_nom
         return x, c, u
+
+    def _stale_partners(self, s: _StepState) -> dict[int, BeaconIn]:
+        """Previous-tree partners in radio range whose beacon did not arrive this step: their last beacon
+        (ALGORITHMS 6.6.4: keep the edge's rows at the last received values, inflated by the possible motion)."""
+        radio = set(self._radio(s))
+        prev = {e[0] if e[1] == self.rid else e[1] for e in self.prev_tree if self.rid in e}
+        return {j: self.last_beacons[j] for j in sorted(prev & radio)
+                if j not in s.beacons and j in self.last_beacons}
+
+    def _with_stale(self, s: _StepState, x: F, c: F, u: F) -> None:
+        assert s.x_hat is not None
+        for j, b in self._stale_partners(s).items():
+            d = b.x_hat - s.x_hat
+            nrm = float(np.hypot(d[0], d[1]))
+            grow = self.cfg.alpha_mps * self.cfg.dt_s * (s.step - b.step)
+            x[j] = b.x_hat + (d / nrm * grow if nrm > 0 else 0.0)
+            c[j], u[j] = b.cov, b.u_nom
 
     def _start_tree(self, s: _StepState) -> list[Effect]:
         assert s.obs is not None
@@ -368,7 +387,8 @@ class AgentCore:
         proto = s.tree
         assert proto is not None
         if self.spec.tree == "lct":
-            return proto.enforced(heard=[j for j in s.beacons if j in self._radio(s)])
+            heard = [j for j in s.beacons if j in self._radio(s)] + list(self._stale_partners(s))
+            return proto.enforced(heard=heard)
         if s.step == 0 or not self.prev_tree:
             if self.spec.tree == "fixed-graph":
                 return tuple(canonical(self.rid, j) for j in proto.neighbours)
@@ -381,6 +401,7 @@ class AgentCore:
         assert proto is not None and s.u_nom is not None
         s.enforced = self._enforced_edges(s)
         x, c, u = self._arrays(s)
+        self._with_stale(s, x, c, u)
         mutual = [j for j in proto.neighbours
                   if (rec := proto.records.get(j)) is not None and self.rid in rec.nbrs and j not in self.lost]
         one_sided = [j for j in proto.neighbours if j not in mutual]

@@ -3,16 +3,20 @@
 The shell does four things (STYLE.md): decode, step the core, encode, publish. It subscribes once per
 message kind with a wildcard, decodes every sample once, and routes agent-to-agent messages to the local
 robots that are within radio range of the sender at that step (the sim publishes the links; on real robots
-the filter is off and whatever arrives came over the radio). A message of a step whose links a robot has
-not received yet is held until they arrive. Invalid input is counted per reason and dropped, never passed
-on. Deadlines requested by a core (``WakeAt``) are served from the loop clock. A robot whose liveliness
-token disappears is reported to every local core as :class:`PeerLost`.
+the filter is off and whatever arrives came over the radio). A message no local robot can use (its sender is
+out of range of all of them, or its step is over) is discarded from its key and step alone, before the full
+decode, and the observations and links of other processes' robots are not decoded at all. A message of a
+step whose links a robot has not received yet is held until they arrive. Invalid input is counted per
+reason and dropped, never passed on. Deadlines requested by a core (``WakeAt``) are served from the loop
+clock. A robot whose liveliness token has been gone for ``peer_lost_grace_s`` is reported to every local
+core as :class:`PeerLost`. When a core completes a round it is stepped again at once with no new input, so
+that next-round messages that were already buffered are used without waiting for another event.
 
 Timing diagnostics (shell-side, never in the core): per robot and step the wall time spent in each phase
 (``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the time spent computing
 inside the core (``t_compute_s``) and the rest, waiting for messages (``t_wait_s``); plus cumulative counters
-``host_published`` (messages this robot published) and, on the host's lowest robot id, ``host_bad_dropped``
-and ``host_fault_dropped``.
+``host_published`` (messages this robot published) and, on the host's lowest robot id, ``host_bad_dropped``,
+``host_fault_dropped`` and the process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``).
 They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
 """
 
@@ -22,6 +26,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import resource
 import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
@@ -75,12 +80,13 @@ class AgentHost:
     """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``."""
 
     def __init__(self, cores: Sequence[core.AgentCore], transport: Transport, ns: str,
-                 radio_filter: bool = True, watch_liveliness: bool = True) -> None:
+                 radio_filter: bool = True, watch_liveliness: bool = True, peer_lost_grace_s: float = 1.0) -> None:
         self.cores = {c.rid: c for c in cores}
         self.transport = transport
         self.ns = ns
         self.radio_filter = radio_filter
         self.watch_liveliness = watch_liveliness
+        self.peer_lost_grace_s = peer_lost_grace_s
         self._clocks: dict[int, _StepClock] = {r: _StepClock() for r in self.cores}
         self._lead = min(self.cores)
         self.drops = DropLog(f"agents{sorted(self.cores)[:3]}")
@@ -110,6 +116,12 @@ class AgentHost:
             alive = await self.transport.subscribe_liveliness(keyexpr.all_alive(self.ns), history=False)
             self._alive_sub = alive
             self._pumps.append(asyncio.create_task(self._watch(alive)))
+        declare = getattr(self.transport, "declare_publisher", None)  # Zenoh: announce publications up front
+        if declare is not None:
+            for rid in self.cores:
+                for key in (keyexpr.beacon(self.ns, rid), keyexpr.tree(self.ns, rid), keyexpr.admm(self.ns, rid),
+                            keyexpr.cmd(self.ns, rid)):
+                    await declare(key, QoS.PROTOCOL)
         for rid in self.cores:
             self._tokens.append(await self.transport.declare_token(keyexpr.alive(self.ns, rid)))
 
@@ -120,16 +132,28 @@ class AgentHost:
                 self._inbox.put_nowait((kind, s))
 
     async def _watch(self, sub: LivelinessSubscription) -> None:
+        """Report a robot lost once its token has been gone for ``peer_lost_grace_s`` (a token that flaps
+        because a link was re-established is not a lost robot)."""
+        loop = asyncio.get_running_loop()
+        pending: dict[int, asyncio.TimerHandle] = {}
         with contextlib.suppress(Exception):
             while True:
                 ev = await sub.get()
                 rid = keyexpr.parse_rid(ev.key, "alive")
-                if not ev.alive and rid is not None and rid not in self.cores:
-                    self.stats.peers_lost += 1
-                    log.warning("robot %d left (its liveliness token is gone)", rid)
-                    for r in self.cores:
-                        self._pending.append((r, core.PeerLost(rid)))
-                    self._inbox.put_nowait(("", Sample("", b"")))  # wake the loop
+                if rid is None or rid in self.cores:
+                    continue
+                timer = pending.pop(rid, None)
+                if timer is not None:
+                    timer.cancel()
+                if not ev.alive:
+                    pending[rid] = loop.call_later(self.peer_lost_grace_s, self._lost, rid)
+
+    def _lost(self, rid: int) -> None:
+        self.stats.peers_lost += 1
+        log.warning("robot %d left (its liveliness token is gone)", rid)
+        for r in self.cores:
+            self._pending.append((r, core.PeerLost(rid)))
+        self._inbox.put_nowait(("", Sample("", b"")))  # wake the loop
 
     def stop(self) -> None:
         self._stop.set()
@@ -200,6 +224,16 @@ class AgentHost:
             return
         if isinstance(msg, wire.Observation | wire.Links):
             if rid in self.cores:
+                state = self.cores[rid].s
+                cur = state.step if state is not None else None
+                if cur is not None and not cur <= msg.step <= cur + _STEP_WINDOW:
+                    self.drops.drop(sample.key, "stale_step", f"step {msg.step}, robot at {cur}")
+                    return  # an old or far-future observation never rewinds or hijacks a robot's step
+                known = self._links.get(rid)
+                if isinstance(msg, wire.Links) and known is not None and msg.step <= known[0] and \
+                        frozenset(msg.neighbors) != known[1]:
+                    self.drops.drop(sample.key, "stale_step", f"links of step {msg.step} after {known[0]}")
+                    return
                 ev: core.Event = conv.obs_from_wire(msg) if isinstance(msg, wire.Observation) \
                     else conv.links_from_wire(msg)
                 if isinstance(msg, wire.Links):
@@ -315,7 +349,20 @@ class AgentHost:
         if rid == self._lead:
             diag["host_bad_dropped"] = float(self.drops.total)
             diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
+            diag.update(_memory_mb())
         return dataclasses.replace(eff, diag=diag)
+
+
+def _memory_mb() -> dict[str, float]:
+    """This process's peak RSS and its current private (anonymous) RSS in MB. The peak counts every mapped
+    page, shared libraries included; the private figure is what the process itself added (Linux /proc)."""
+    out = {"host_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    with contextlib.suppress(OSError, ValueError), open("/proc/self/status", encoding="ascii") as fh:
+        for line in fh:
+            if line.startswith("RssAnon:"):
+                out["host_rss_anon_mb"] = int(line.split()[1]) / 1024.0
+                break
+    return out
 
 
 def _sender(ev: core.Event) -> int:
