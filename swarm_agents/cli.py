@@ -49,8 +49,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="override one [control] value of the scenario (VALUE is JSON), repeatable")
     z = p.add_argument_group("zenoh transport")
     z.add_argument("--agents-per-process", type=int, default=None, metavar="P",
-                   help="robots per agent process (default: the swarm packed into 4 processes; 1 = one process "
-                   "per robot)")
+                   help="robots per agent process (default: the swarm in max(4, CPU cores) processes; 1 = one "
+                   "process per robot)")
     z.add_argument("--topology", choices=("router", "peer"), default="router",
                    help="router (default): a Zenoh router and client sessions; peer: a peer mesh seeded by the sim")
     z.add_argument("--namespace", default=None, help="the run's key namespace (default: a fresh swarm/run-XXXXXXXX)")
@@ -97,8 +97,11 @@ def _add_net_args(p: argparse.ArgumentParser, mode: bool = True) -> None:
                        help="the run's key namespace, the same for every process of the run (default swarm/default)")
         p.add_argument("--connect-wait-s", type=float, default=60.0,
                        help="how long to wait for a --connect endpoint to answer (default 60)")
-    p.add_argument("--lease-ms", type=int, default=3000,
-                   help="a hung process is declared gone after this many ms (default 3000)")
+    p.add_argument("--lease-ms", type=int, default=10000,
+                   help="a hung process is declared gone after this many ms (default 10000, Zenoh's)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="a Zenoh JSON5 config loaded first (user/password, TLS, ACL: see deploy/zenoh/README.md); "
+                   "the options above are set over it")
 
 
 def _add_fault_args(p: argparse.ArgumentParser) -> None:
@@ -155,10 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime")
     bench.add_argument("what", choices=("core", "admm", "tree", "runtime"), help="which benchmark")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
-    demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table")
+    demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
+                          description="dec-lct with one agent process per robot over Zenoh on loopback (or "
+                          "--transport memory), then every other method in memory, then the comparison table.")
     demo.add_argument("--steps", type=int, default=None)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    demo.add_argument("--transport", choices=("zenoh", "memory"), default="zenoh",
+                      help="how dec-lct runs (default zenoh: real processes)")
+    demo.add_argument("--agents-per-process", type=int, default=1, metavar="P",
+                      help="dec-lct robots per agent process over Zenoh (default 1: 48 processes; 12 is faster)")
     _add_role_parsers(sub)
     from swarm_agents.dashboard import commands as dashboard_commands
 
@@ -256,7 +265,8 @@ def _cmd_role(args: argparse.Namespace) -> int:
         if args.cmd == "router":
             from swarm_agents.runtime.node import serve_router
 
-            return serve_router(tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect), args.lease_ms)
+            listen = tuple(args.listen) if args.listen or args.config else ("tcp/127.0.0.1:7447",)
+            return serve_router(listen, tuple(args.connect), args.lease_ms, args.config)
         return _run_role(args)
     except _user_errors() as exc:
         print(f"swarm {args.cmd}: error: {exc}", file=sys.stderr)
@@ -276,7 +286,7 @@ def _run_role(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise RunError(f"--namespace: {exc}") from None
     net = NetOptions(mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
-                     lease_ms=args.lease_ms, connect_wait_s=args.connect_wait_s)
+                     lease_ms=args.lease_ms, connect_wait_s=args.connect_wait_s, config_file=args.config)
     common = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                         seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
                         transport="zenoh", round_timeout_ms=args.round_timeout_ms,
@@ -350,15 +360,29 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from sim_server.report import report
+    from swarm_agents.runtime.launcher import LaunchError, LaunchOptions, run_zenoh
     from swarm_agents.runtime.run import RunOptions, run_memory
 
     dirs = []
-    for method in ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
-        out = args.out / method
-        s = run_memory(RunOptions(method=method, steps=args.steps, seed=args.seed, out=out, figures=True))
-        print(_one_line(s))
-        dirs.append(out)
-    print(report(dirs, args.out / "report"))
+    try:
+        for method in ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
+            out = args.out / method
+            opts = RunOptions(method=method, steps=args.steps, seed=args.seed, out=out, figures=True)
+            if method == "dec-lct" and args.transport == "zenoh":
+                opts = RunOptions(method=method, steps=args.steps, seed=args.seed, out=out, figures=True,
+                                  transport="zenoh", round_timeout_ms=30000.0)
+                s = run_zenoh(opts, LaunchOptions(agents_per_process=args.agents_per_process))
+            else:
+                s = run_memory(opts)
+            print(_one_line(s))
+            dirs.append(out)
+        print(report(dirs, args.out / "report"))
+    except _user_errors() as exc:
+        print(f"swarm demo: error: {exc}", file=sys.stderr)
+        return 2
+    except LaunchError as exc:
+        print(f"swarm demo: error: {exc}", file=sys.stderr)
+        return exc.code
     return 0
 
 

@@ -3,10 +3,12 @@
 This is the only module of the project that imports ``zenoh``.
 
 Theory of operation. Zenoh's Python API is synchronous; each subscriber's callback runs on a Zenoh-owned
-thread. A callback here only copies the key and payload out of the Zenoh sample and hands them to the event
-loop with ``loop.call_soon_threadsafe(inbox.deliver, sample)`` (a closed loop is ignored); it never blocks and
-never calls Zenoh. Everything else (publishing, declaring, undeclaring) happens on the loop thread: ``put`` is
-synchronous and microseconds long. Publishers are declared once per (key, QoS) and cached:
+thread. A callback here only copies the key and payload out of the Zenoh sample into a deque and, unless a
+drain is already pending, wakes the event loop with ``loop.call_soon_threadsafe`` (a closed loop is ignored);
+the drain hands the samples to the inbox in order. It never blocks and never calls Zenoh. Everything else
+(publishing, declaring, undeclaring) happens on the loop thread: ``put`` is synchronous and microseconds long
+(it releases the GIL while it waits for room in a full queue). Publishers are declared once per (key, QoS) and
+cached (``declare_publisher`` declares one ahead of its first ``put``):
 
 ======== ===================== ================== =========================================
 QoS      congestion control    priority           use
@@ -27,6 +29,7 @@ subscriber, token and publisher first, then closes the session in a daemon threa
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import json
@@ -60,6 +63,8 @@ _QOS: Final[dict[QoS, tuple[zenoh.CongestionControl, zenoh.Priority]]] = {
     QoS.CONTROL: (zenoh.CongestionControl.BLOCK, zenoh.Priority.REAL_TIME),
     QoS.TELEMETRY: (zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW),
 }
+_QUEUE_PRIORITIES: Final = ("real_time", "interactive_high", "data_low")
+"""Zenoh priorities the QoS classes map to (their transmit queues are sized by ``queue_batches``)."""
 R = TypeVar("R")
 
 
@@ -72,6 +77,12 @@ class ZenohSettings:
     ``-1`` makes ``open`` wait until a connect endpoint answers. ``namespace``: Zenoh's own key prefix (optional:
     the runtime already puts its run namespace into every key). ``config_file``: a JSON5 file loaded first; the
     other settings are inserted over it (``mode`` and ``multicast_scouting`` always, the rest when set).
+    ``queue_batches``: transmit queue length (batches, 1-16; Zenoh's default 2) of the priorities the ``QoS``
+    classes use. ``block_timeout_ms``: how long a blocking publication may wait for room in a queue before Zenoh
+    *closes the link* (Zenoh's default 5000; a burst fanned out to many slow Python subscribers can exceed it,
+    and a closed link loses what was queued). ``shared_memory``: Zenoh's shared-memory transport between
+    processes of one host (on by default for payloads over 3 KB). Its liveness watchdog misses its period on
+    an overloaded machine, and messages were then lost (48 processes on 2 cores): the runtime turns it off.
     """
 
     mode: Mode = "peer"
@@ -83,6 +94,9 @@ class ZenohSettings:
     namespace: str | None = None
     config_file: str | None = None
     timestamping: bool = False
+    queue_batches: int | None = None
+    block_timeout_ms: int | None = None
+    shared_memory: bool | None = None
     open_timeout_s: float = 30.0
     close_timeout_s: float = 5.0
 
@@ -99,6 +113,10 @@ class ZenohSettings:
             raise ValueError(f"lease_ms must be > 0, got {self.lease_ms}")
         if self.connect_timeout_ms is not None and self.connect_timeout_ms < -1:
             raise ValueError(f"connect_timeout_ms must be >= -1, got {self.connect_timeout_ms}")
+        if self.queue_batches is not None and not 1 <= self.queue_batches <= 16:
+            raise ValueError(f"queue_batches must be in 1..16, got {self.queue_batches}")
+        if self.block_timeout_ms is not None and self.block_timeout_ms <= 0:
+            raise ValueError(f"block_timeout_ms must be > 0, got {self.block_timeout_ms}")
         if self.namespace is not None:
             kx.validate_namespace(self.namespace)
         if not self.open_timeout_s > 0 or not self.close_timeout_s > 0:
@@ -129,6 +147,13 @@ class ZenohSettings:
             entries["namespace"] = self.namespace
         if self.timestamping:
             entries["timestamping/enabled"] = True
+        if self.queue_batches is not None:
+            for priority in _QUEUE_PRIORITIES:
+                entries[f"transport/link/tx/queue/size/{priority}"] = self.queue_batches
+        if self.block_timeout_ms is not None:
+            entries["transport/link/tx/queue/congestion_control/block/wait_before_close"] = self.block_timeout_ms * 1000
+        if self.shared_memory is not None:
+            entries["transport/shared_memory/enabled"] = self.shared_memory
         return entries
 
 
@@ -161,12 +186,20 @@ async def _in_daemon_thread(fn: Callable[[], R], timeout_s: float, what: str) ->
 
 
 class _Bridge:
-    """Zenoh callback (Zenoh thread) -> ``inbox.deliver`` (loop thread)."""
+    """Zenoh callback (Zenoh thread) -> ``inbox.deliver`` (loop thread), in bursts.
+
+    The callback appends to a deque and wakes the loop only if no drain is already scheduled, so a burst of
+    samples costs one wake-up of the loop instead of one per sample. Order is kept (one deque, FIFO). The
+    flag is cleared before the drain empties the deque and set after an append, so a sample appended while a
+    drain runs is either taken by that drain or schedules the next one: none is left behind.
+    """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, inbox: Inbox[Any], liveliness: bool) -> None:
         self._loop = loop
         self._inbox = inbox
         self._liveliness = liveliness
+        self._queue: collections.deque[Sample | LivelinessEvent] = collections.deque()
+        self._scheduled = False
 
     def __call__(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -175,8 +208,17 @@ class _Bridge:
             item = LivelinessEvent(key, sample.kind == zenoh.SampleKind.PUT)
         else:
             item = Sample(key, sample.payload.to_bytes())
-        with contextlib.suppress(RuntimeError):  # the loop is closed: the process is shutting down
-            self._loop.call_soon_threadsafe(self._inbox.deliver, item)
+        self._queue.append(item)
+        if not self._scheduled:
+            self._scheduled = True
+            with contextlib.suppress(RuntimeError):  # the loop is closed: the process is shutting down
+                self._loop.call_soon_threadsafe(self._drain)
+
+    def _drain(self) -> None:
+        self._scheduled = False
+        queue, deliver = self._queue, self._inbox.deliver
+        while queue:
+            deliver(queue.popleft())
 
 
 class ZenohToken:
@@ -269,18 +311,30 @@ class ZenohTransport:
     async def publish(self, key: str, payload: bytes, qos: QoS = QoS.PROTOCOL) -> None:
         """``put`` on the cached publisher of ``(key, qos)``."""
         self._check_open()
-        publisher = self._publishers.get((key, qos))
+        publisher = self._publishers.get((key, qos)) or self._publisher(key, qos)
         try:
-            if publisher is None:
-                kx.validate_key(key)
-                congestion, priority = _QOS[qos]
-                publisher = self._session.declare_publisher(key, congestion_control=congestion, priority=priority)
-                self._publishers[(key, qos)] = publisher
             publisher.put(bytes(payload))
         except zenoh.ZError as exc:
             raise TransportError(f"zenoh put on {key!r} failed: {exc}") from None
         self._stats.messages_sent += 1
         self._stats.bytes_sent += len(payload)
+
+    async def declare_publisher(self, key: str, qos: QoS = QoS.PROTOCOL) -> None:
+        """Declare the publisher of ``(key, qos)`` now rather than at the first ``publish`` (Zenoh-only: lets a
+        process announce its publications before it says it is ready)."""
+        self._check_open()
+        if (key, qos) not in self._publishers:
+            self._publisher(key, qos)
+
+    def _publisher(self, key: str, qos: QoS) -> zenoh.Publisher:
+        kx.validate_key(key)
+        congestion, priority = _QOS[qos]
+        try:
+            publisher = self._session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        except zenoh.ZError as exc:
+            raise TransportError(f"zenoh publisher on {key!r} failed: {exc}") from None
+        self._publishers[(key, qos)] = publisher
+        return publisher
 
     async def subscribe(self, keyexpr: str) -> Subscription:
         """A subscriber whose callback feeds the returned inbox on the loop thread."""

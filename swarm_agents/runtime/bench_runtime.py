@@ -25,7 +25,7 @@ from sim_server.recording import read_steps
 from sim_server.scenario import initial_positions, load_scenario
 from transport.keyexpr import fresh_namespace
 
-from .launcher import LaunchOptions, Swarm, Topology, chunks, free_port, run_zenoh
+from .launcher import LaunchOptions, Swarm, Topology, chunks, free_port, run_zenoh, wait_listening
 from .node import format_ids
 from .run import RunOptions, run_memory
 
@@ -53,7 +53,7 @@ def raw_exchange(graph: dict[int, list[int]], per_process: int, rounds: int, top
         swarm = Swarm(LaunchOptions().python, Path(tmp), grace_s=2.0)
         try:
             if topology == "router":
-                swarm.start("router", ["router", "--listen", entry])
+                wait_listening(swarm.start("router", ["router", "--listen", entry]), entry)
                 net = ["--mode", "client", "--connect", entry]
             else:
                 net = ["--mode", "peer", "--listen", "tcp/127.0.0.1:0", "--connect", entry]
@@ -91,10 +91,31 @@ def _collect(procs: list[Any], timeout_s: float) -> list[dict[str, Any]]:
     return list(out.values())
 
 
+_PROCESS_KEYS = ("host_core_cpu_s", "host_decode_cpu_s", "host_encode_cpu_s", "host_publish_cpu_s", "host_busy_s")
+
+
+def process_breakdown(run_dir: Path) -> dict[str, float]:
+    """Per step, median over steps, of where robot 0's process spent its loop time (from its cumulative
+    counters): CPU inside the cores, decoding, encoding, in publish; and the loop's busy wall time."""
+    per_step: dict[str, list[float]] = {k: [] for k in _PROCESS_KEYS}
+    last: dict[str, float] | None = None
+    for s in read_steps(run_dir):
+        d = s["diags"].get(0, {})
+        if not all(k in d for k in _PROCESS_KEYS):
+            continue
+        cur = {k: float(d[k]) for k in _PROCESS_KEYS}
+        if last is not None:
+            for k in _PROCESS_KEYS:
+                per_step[k].append(cur[k] - last[k])
+        last = cur
+    return {k: statistics.median(v) if v else math.nan for k, v in per_step.items()}
+
+
 def breakdown(run_dir: Path) -> dict[str, float]:
-    """Median over steps of the slowest robot's phase times and message rounds (from the recording)."""
+    """Median over steps of the slowest robot's phase times and message rounds, and of the whole swarm's time
+    inside the algorithm (``compute_all``, the sum over robots), from the recording."""
     rows: dict[str, list[float]] = {k: [] for k in ("beacon", "tree", "admm", "compute", "wait", "rounds",
-                                                      "per_round", "tree_rounds", "admm_rounds")}
+                                                      "per_round", "tree_rounds", "admm_rounds", "compute_all")}
     for s in read_steps(run_dir):
         diags = s["diags"]
         if not diags:
@@ -112,6 +133,7 @@ def breakdown(run_dir: Path) -> dict[str, float]:
         rows["tree_rounds"].append(float(slow.get("tree_rounds", 0)))
         rows["admm_rounds"].append(float(slow.get("admm_rounds", 0)))
         rows["per_round"].append(phase / rounds)
+        rows["compute_all"].append(sum(float(d.get("t_compute_s", 0)) for d in diags.values()))
     return {k: statistics.median(v) if v else math.nan for k, v in rows.items()}
 
 
@@ -125,8 +147,9 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
                Layout("in-memory bus (1 process)", None, steps)]
     lines = [f"paper48 dec-lct, lockstep, seed 0; radio graph mean degree {degree:.1f}; router topology, clients",
              "",
-             "| layout | steps | steps/s | swarm up s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | compute ms "
-             "| wait ms | per-round ms | raw round ms | ratio | peak RSS/agent proc MB |",
+             "| layout | steps | steps/s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | robot compute / wait ms "
+             "| swarm compute ms | robot 0's process: core / decode / encode / publish / busy ms | per-round ms "
+             "| raw round ms | ratio | agent process RSS MB peak (private) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lay in layouts:
         with tempfile.TemporaryDirectory(prefix="swarm-bench-run-") as tmp:
@@ -140,21 +163,30 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
                 summary = run_zenoh(opts, LaunchOptions(agents_per_process=lay.per_process))
             total_s = time.perf_counter() - t0
             b = breakdown(out)
+            pb = process_breakdown(out)
         wall = float(summary.get("wall_s") or total_s)
         rate = lay.steps / wall
         raw_ms, ratio = "-", "-"
         if lay.per_process is not None:
-            raw = raw_exchange(graph, lay.per_process, rounds)
+            raw = raw_exchange(graph, lay.per_process, rounds, selective=False)
             raw_ms = f"{raw['round_s'] * 1e3:.2f}"
             ratio = f"{b['per_round'] / raw['round_s']:.1f}x"
-        rss = summary.get("agent_peak_rss_mb")
+        rss, anon = summary.get("agent_peak_rss_mb"), summary.get("agent_rss_anon_mb")
+        mem = "-" if rss is None else f"{rss:.0f} ({anon:.0f})" if anon is not None else f"{rss:.0f}"
         lines.append(
-            f"| {lay.label} | {lay.steps} | {rate:.2f} | {summary.get('swarm_up_s', 0.0):.1f} | "
-            f"{b['beacon'] * 1e3:.0f} | {b['tree'] * 1e3:.0f} ({b['tree_rounds']:.0f}) | "
-            f"{b['admm'] * 1e3:.0f} ({b['admm_rounds']:.0f}) | {b['compute'] * 1e3:.0f} | {b['wait'] * 1e3:.0f} | "
-            f"{b['per_round'] * 1e3:.2f} | {raw_ms} | {ratio} | {rss if rss is None else f'{rss:.0f}'} |")
-    lines += ["", f"raw round: {rounds} rounds of one {200}-byte message per node, each node waiting for every "
-              "neighbour's, same processes and graph, measured right after the run; per-round = (beacon + tree + "
-              "ADMM time) / (1 + tree rounds + ADMM rounds) of the slowest robot, median over steps. "
-              f"{n} robots."]
+            f"| {lay.label} | {lay.steps} | {rate:.2f} | {b['beacon'] * 1e3:.0f} | "
+            f"{b['tree'] * 1e3:.0f} ({b['tree_rounds']:.0f}) | {b['admm'] * 1e3:.0f} ({b['admm_rounds']:.0f}) | "
+            f"{b['compute'] * 1e3:.0f} / {b['wait'] * 1e3:.0f} | {b['compute_all'] * 1e3:.0f} | "
+            f"{' / '.join(f'{pb[k] * 1e3:.0f}' for k in _PROCESS_KEYS)} | "
+            f"{b['per_round'] * 1e3:.2f} | {raw_ms} | {ratio} | {mem} |")
+    lines += ["", f"{n} robots. Phase times, rounds and robot compute/wait: the slowest robot of each step (median "
+              "over steps); compute is thread CPU time inside the core, wait the rest of the phase (messages or a "
+              "CPU); swarm compute: all robots' CPU inside the algorithm per step; robot 0's process: per step, "
+              "CPU in the cores, decoding, encoding, publishing, and the wall time its loop was busy (in memory the "
+              "one process hosts the sim too); per-round = (beacon + "
+              "tree + ADMM time) / (1 + tree rounds + ADMM rounds); raw round: "
+              f"{rounds} rounds of one 200-byte message per node, each node waiting for every neighbour's, over the "
+              "same processes and graph (wildcard subscriptions, as the runtime), measured right after the run; "
+              "ratio = per-round / raw round. RSS: the largest agent process; peak counts shared pages, private is "
+              "its own anonymous memory."]
     return "\n".join(lines)

@@ -13,10 +13,13 @@ core as :class:`PeerLost`. When a core completes a round it is stepped again at 
 that next-round messages that were already buffered are used without waiting for another event.
 
 Timing diagnostics (shell-side, never in the core): per robot and step the wall time spent in each phase
-(``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the time spent computing
-inside the core (``t_compute_s``) and the rest, waiting for messages (``t_wait_s``); plus cumulative counters
+(``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the CPU time spent inside
+the core (``t_compute_s``, thread CPU time: preemption by other processes does not count) and the rest,
+waiting for messages or for a CPU (``t_wait_s``); plus cumulative counters
 ``host_published`` (messages this robot published) and, on the host's lowest robot id, ``host_bad_dropped``,
-``host_fault_dropped`` and the process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``).
+``host_fault_dropped``, the process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``) and where its loop
+spent its time (``host_busy_s`` wall; thread CPU ``host_decode_cpu_s``, ``host_encode_cpu_s``,
+``host_publish_cpu_s``, ``host_core_cpu_s``), all cumulative.
 They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
 """
 
@@ -56,6 +59,12 @@ class HostStats:
     busy_s: float = 0.0
     published_by: Counter[int] = field(default_factory=Counter)
     peers_lost: int = 0
+    decode_cpu_s: float = 0.0
+    encode_cpu_s: float = 0.0
+    publish_cpu_s: float = 0.0
+    core_cpu_s: float = 0.0
+    """Thread CPU time of the loop spent decoding received samples, building and encoding messages, in
+    ``transport.publish``, and inside the cores (cumulative, every robot of the host)."""
 
 
 @dataclass
@@ -203,6 +212,13 @@ class AgentHost:
 
     # --------------------------------------------------------------------------------- receiving
     def _on_sample(self, kind: str, sample: Sample, now: int) -> None:
+        cpu0 = time.thread_time()
+        try:
+            self._route(kind, sample)
+        finally:
+            self.stats.decode_cpu_s += time.thread_time() - cpu0
+
+    def _route(self, kind: str, sample: Sample) -> None:
         self.stats.received += 1
         rid = keyexpr.parse_rid(sample.key, kind)  # type: ignore[arg-type]
         if rid is None:
@@ -300,7 +316,7 @@ class AgentHost:
     def _handle(self, rid: int, events: list[core.Event], now_ns: int) -> list[core.Effect]:
         """Step one core, accounting its compute time and phase changes (timing diagnostics)."""
         c = self.cores[rid]
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.thread_time()
         effects = last = c.handle_many(events, now_ns)
         # A round that just completed may find the next round's messages already buffered (a fast neighbour
         # sent them before our last missing message of this round came): advance again until no new round
@@ -308,7 +324,7 @@ class AgentHost:
         while any(isinstance(e, core.Publish) and e.kind in ("tree", "admm") for e in last):
             last = c.handle_many((), now_ns)
             effects = effects + last
-        t1 = time.perf_counter()
+        cpu1 = time.thread_time()
         step = -1 if c.s is None else c.s.step
         clock = self._clocks[rid]
         if step != clock.step:
@@ -316,7 +332,8 @@ class AgentHost:
         elif c.phase != clock.phase:
             clock.phase_s[clock.phase] += t0 - clock.since
             clock.phase, clock.since = c.phase, t0
-        clock.compute_s += t1 - t0
+        clock.compute_s += cpu1 - cpu0
+        self.stats.core_cpu_s += cpu1 - cpu0
         return effects
 
     # ----------------------------------------------------------------------------------- sending
@@ -329,19 +346,29 @@ class AgentHost:
                 edges = self.cores[rid].enforced_tree()
                 self.stats.published_by[rid] += 1
                 msg: wire.Message = conv.command_to_wire(rid, self._with_host_diag(rid, eff), edges)
-                await self.transport.publish(keyexpr.cmd(self.ns, rid), codec.encode(msg), QoS.PROTOCOL)
+                await self._publish(keyexpr.cmd(self.ns, rid), msg)
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
             elif isinstance(eff, core.Publish):
+                cpu0 = time.thread_time()
                 if isinstance(eff.body, core.BeaconOut):
                     msg, key = conv.beacon_to_wire(rid, eff.body), keyexpr.beacon(self.ns, rid)
                 elif eff.kind == "tree":
                     msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)  # type: ignore[arg-type]
                 else:
                     msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
-                await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
+                self.stats.encode_cpu_s += time.thread_time() - cpu0
+                await self._publish(key, msg)
                 self.stats.published += 1
                 self.stats.published_by[rid] += 1
+
+    async def _publish(self, key: str, msg: wire.Message) -> None:
+        cpu0 = time.thread_time()
+        payload = codec.encode(msg)
+        cpu1 = time.thread_time()
+        await self.transport.publish(key, payload, QoS.PROTOCOL)
+        self.stats.encode_cpu_s += cpu1 - cpu0
+        self.stats.publish_cpu_s += time.thread_time() - cpu1
 
     def _with_host_diag(self, rid: int, eff: core.CommandOut) -> core.CommandOut:
         clock = self._clocks[rid]
@@ -350,6 +377,9 @@ class AgentHost:
             diag["host_bad_dropped"] = float(self.drops.total)
             diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
             diag.update(_memory_mb())
+            diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
+                        host_encode_cpu_s=self.stats.encode_cpu_s, host_publish_cpu_s=self.stats.publish_cpu_s,
+                        host_core_cpu_s=self.stats.core_cpu_s)
         return dataclasses.replace(eff, diag=diag)
 
 

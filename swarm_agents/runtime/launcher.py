@@ -38,14 +38,15 @@ from types import FrameType
 from typing import IO, Any, Literal
 
 from transport.keyexpr import fresh_namespace, validate_namespace
+from transport.zenoh_transport import ZenohSettings
 
 from .node import CHILD_ENV, format_ids, set_parent_death_signal
 from .run import RunError, RunOptions, prepare
 
 Topology = Literal["router", "peer"]
 DEFAULT_TOPOLOGY: Topology = "router"
-DEFAULT_PROCESSES = 4
-"""Agent processes when ``agents_per_process`` is not given (see ``auto_agents_per_process``)."""
+"""Measured on 2 cores, paper48, 5 lockstep steps: router + clients 5.6 s/step with 48 agent processes (swarm
+up in 1.8 s) against 15.5 s/step for a peer mesh (up in 14.5 s); equal (1.6 s/step) with 4 processes."""
 
 
 class LaunchError(RuntimeError):
@@ -61,8 +62,8 @@ class LaunchOptions:
     """How ``swarm run --transport zenoh`` lays the run out in processes (see the module docstring).
 
     ``listen``: the endpoint outside sessions connect to (the router's, or the sim's in the peer topology);
-    default a free port on 127.0.0.1. ``agents_per_process``: None packs the robots into
-    ``DEFAULT_PROCESSES`` processes.
+    default a free port on 127.0.0.1. ``agents_per_process``: None packs the robots into one process per core
+    (:func:`auto_agents_per_process`).
     """
 
     topology: Topology = DEFAULT_TOPOLOGY
@@ -70,7 +71,7 @@ class LaunchOptions:
     namespace: str | None = None
     listen: tuple[str, ...] = ()
     wait_agents_s: float = 180.0
-    lease_ms: int = 3000
+    lease_ms: int = 10000
     grace_s: float = 5.0
     python: str = sys.executable
 
@@ -86,11 +87,20 @@ class LaunchOptions:
                 raise RunError(f"--namespace: {exc}") from None
         if not self.wait_agents_s > 0:
             raise RunError(f"--wait-agents-s: must be > 0, got {self.wait_agents_s}")
+        try:
+            ZenohSettings(listen=self.listen)
+        except ValueError as exc:
+            raise RunError(f"--listen: {exc}") from None
 
 
-def auto_agents_per_process(n_robots: int) -> int:
-    """Robots per agent process by default: ``DEFAULT_PROCESSES`` processes (fewer for small swarms)."""
-    return max(1, math.ceil(n_robots / DEFAULT_PROCESSES))
+def auto_agents_per_process(n_robots: int, cores: int | None = None) -> int:
+    """Robots per agent process by default: the swarm in 4 agent processes, or one per core on a bigger machine.
+
+    Measured on 2 cores, paper48 (s/step): 1 process 0.93, 2: 1.71, 4: 1.62, 8: 2.09, 48: 5.6; in memory 0.90.
+    Every process decodes what its robots' neighbours send, so many more processes than cores only add work.
+    """
+    processes = max(4, cores or os.cpu_count() or 1)
+    return max(1, math.ceil(n_robots / processes))
 
 
 def chunks(n_robots: int, per_process: int) -> list[tuple[int, ...]]:
@@ -104,6 +114,27 @@ def free_port(host: str = "127.0.0.1") -> int:
         sock.bind((host, 0))
         port: int = sock.getsockname()[1]
         return port
+
+
+def wait_listening(child: Child, endpoint: str, timeout_s: float = 60.0) -> None:
+    """Wait until ``child`` accepts TCP connections on ``endpoint`` (``tcp/HOST:PORT``); ``LaunchError`` if it
+    exits or does not within ``timeout_s``. Other endpoint kinds are not checked."""
+    proto, _, where = endpoint.partition("/")
+    host, _, port = where.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return
+    host = host.strip("[]")
+    if host in ("0.0.0.0", "::", ""):
+        host = "127.0.0.1"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if child.proc.poll() is not None:
+            raise LaunchError(f"{child.name} process exited with code {child.proc.returncode}: "
+                              f"{child.tail() or 'no output'}", 2 if child.proc.returncode == 2 else 1)
+        with contextlib.suppress(OSError), socket.create_connection((host, int(port)), timeout=1.0):
+            return
+        time.sleep(0.05)
+    raise LaunchError(f"{child.name} did not listen on {endpoint} within {timeout_s:g} s: {child.tail()}")
 
 
 def experiment_argv(opts: RunOptions) -> list[str]:
@@ -247,8 +278,12 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     with _sigterm_as_interrupt():
         try:
             if launch.topology == "router":
-                swarm.start("router", ["router", *_each("--listen", entry), "--lease-ms", str(launch.lease_ms)])
+                router = swarm.start("router", ["router", *_each("--listen", entry), "--lease-ms",
+                                                str(launch.lease_ms)])
+                wait_listening(router, entry[0])
             sim = swarm.start("sim", sim_argv, inherit_stderr=True)
+            if launch.topology == "peer":
+                wait_listening(sim, entry[0])
             if groups:
                 for ids in groups:
                     swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),

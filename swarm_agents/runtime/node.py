@@ -34,6 +34,12 @@ Mode = Literal["peer", "client"]
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
              "PYTHONUNBUFFERED": "1"}
 """Set in every child process: two BLAS threads per process oversubscribe a small machine badly."""
+TRAFFIC: dict[str, Any] = {"queue_batches": 16, "block_timeout_ms": 60_000, "shared_memory": False}
+"""Zenoh transport settings of every runtime session and router: a step's burst of protocol messages fanned
+out to every process must wait for slow subscribers, never make Zenoh close the link (which loses messages);
+no shared-memory transport (its watchdog misses its period under load and messages were lost)."""
+SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval of a runtime process (Python's default is 0.005 s)."""
 
 
 @dataclass(frozen=True)
@@ -42,14 +48,16 @@ class NetOptions:
 
     ``mode``: ``peer`` (meshes with the other peers through gossip) or ``client`` (talks only through the
     router it connects to). ``lease_ms``: a hung process is declared gone after this long. ``connect_wait_s``:
-    how long to wait for the first connection before giving up with an error.
+    how long to wait for the first connection before giving up with an error. ``config_file``: a Zenoh JSON5
+    file loaded first (credentials, TLS: deploy/zenoh/); the options above are set over it.
     """
 
     mode: Mode = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    lease_ms: int = 3000
+    lease_ms: int = 10000
     connect_wait_s: float = 60.0
+    config_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -59,15 +67,17 @@ class NetOptions:
         if not self.connect_wait_s > 0:
             raise RunError(f"connect wait must be > 0 s, got {self.connect_wait_s}")
         try:
-            self.settings()
+            settings = self.settings()
+            if self.config_file is not None:
+                settings.to_config()  # a bad --config file is a one-line error, not a traceback
         except ValueError as exc:
-            raise RunError(f"{exc}") from None
+            raise RunError(" ".join(str(exc).split())) from None  # Zenoh's parse errors span lines
 
     def settings(self) -> ZenohSettings:
         """The Zenoh session settings (clients wait for their router instead of failing at once)."""
         return ZenohSettings(mode=self.mode, listen=self.listen, connect=self.connect, lease_ms=self.lease_ms,
                              connect_timeout_ms=-1 if self.mode == "client" else None,
-                             open_timeout_s=self.connect_wait_s)
+                             open_timeout_s=self.connect_wait_s, config_file=self.config_file, **TRAFFIC)
 
     def argv(self) -> list[str]:
         """These options as command-line arguments of a role command."""
@@ -76,6 +86,8 @@ class NetOptions:
             out += ["--listen", e]
         for e in self.connect:
             out += ["--connect", e]
+        if self.config_file is not None:
+            out += ["--config", self.config_file]
         return out
 
 
@@ -137,6 +149,9 @@ def format_ids(ids: tuple[int, ...] | list[int]) -> str:
 def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
     """Run a role's coroutine; SIGINT/SIGTERM cancel it (exit 130/143); ``RunError`` is one line, exit 2."""
     got: list[int] = []
+    # Zenoh's callback threads need the GIL to hand a sample to the loop; with the default 5 ms switch
+    # interval each of them can wait that long behind a busy loop thread, which throttles delivery.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {role} %(name)s: %(message)s", stream=sys.stderr)
 
     async def supervised() -> int:
@@ -175,12 +190,15 @@ def set_parent_death_signal() -> None:
             os.kill(os.getpid(), signal.SIGTERM)
 
 
-def serve_router(listen: tuple[str, ...], connect: tuple[str, ...], lease_ms: int) -> int:
+def serve_router(listen: tuple[str, ...], connect: tuple[str, ...], lease_ms: int,
+                 config_file: str | None = None) -> int:
     """``swarm router``: a Zenoh router (a Python session in router mode) until SIGINT/SIGTERM."""
     try:
-        settings = ZenohSettings(mode="router", listen=listen, connect=connect, lease_ms=lease_ms)
+        settings = ZenohSettings(mode="router", listen=listen, connect=connect, lease_ms=lease_ms,
+                                 config_file=config_file, **TRAFFIC)
+        settings.to_config()  # a bad --config file is one line here, not a traceback
     except ValueError as exc:
-        print(f"swarm router: error: {exc}", file=sys.stderr)
+        print(f"swarm router: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line
         return 2
     signals = {signal.SIGINT, signal.SIGTERM}
     signal.pthread_sigmask(signal.SIG_BLOCK, signals)  # before Zenoh starts its threads: they inherit the mask
@@ -190,6 +208,7 @@ def serve_router(listen: tuple[str, ...], connect: tuple[str, ...], lease_ms: in
         print(f"swarm router: error: {exc} (is the port already in use?)", file=sys.stderr)
         return 2
     with router:
-        print(f"swarm router: {router.zid} listening on {', '.join(listen)}", file=sys.stderr, flush=True)
+        where = ", ".join(listen) or f"the endpoints of {config_file}"
+        print(f"swarm router: {router.zid} listening on {where}", file=sys.stderr, flush=True)
         sig = signal.sigwait(signals)
     return 128 + int(sig)

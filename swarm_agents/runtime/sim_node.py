@@ -73,6 +73,13 @@ async def wait_for_agents(t: Transport, ns: str, ids: Iterable[int], timeout_s: 
     return loop.time() - t0
 
 
+def agent_memory(records: list[StepRecord]) -> dict[str, float | None]:
+    """The largest peak RSS and private RSS (MB) any agent process reported (None if none did)."""
+    peak = [float(d["host_peak_rss_mb"]) for r in records for d in r.diags.values() if "host_peak_rss_mb" in d]
+    anon = [float(d["host_rss_anon_mb"]) for r in records for d in r.diags.values() if "host_rss_anon_mb" in d]
+    return {"agent_peak_rss_mb": max(peak, default=None), "agent_rss_anon_mb": max(anon, default=None)}
+
+
 def agent_counters(records: list[StepRecord]) -> dict[str, int]:
     """Sum the agents' cumulative counters (the latest value each robot reported in its command diag)."""
     latest: dict[str, dict[int, float]] = {"host_published": {}, "host_bad_dropped": {}, "host_fault_dropped": {}}
@@ -134,7 +141,7 @@ async def _run(p: Prepared, zt: Transport, net: NetOptions, ns: str, up_s: float
         "messages_dropped_fault": counters["host_fault_dropped"],
         "bad_messages_dropped": sim.drops.total + counters["host_bad_dropped"],
         "missing_commands": sim.stats.missing_commands,
-        "extra": {"swarm_up_s": up_s, "namespace": ns, **run_info},
+        "extra": {"swarm_up_s": up_s, "namespace": ns, **agent_memory(records), **run_info},
     }
     return finish(p, records, stats, "zenoh", wall_s)
 

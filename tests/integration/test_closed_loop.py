@@ -91,7 +91,7 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
 
 def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
     """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
-    summary, rows = _run(runs, method="mccst", seed=0)
+    summary, _ = _run(runs, method="mccst", seed=0)
     assert summary["steps_completed"] == 250
     print(f"\nmccst seed 0: disconnected steps {summary['disconnected_steps']}, min lambda2 "
           f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
