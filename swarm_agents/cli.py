@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("runs", nargs="+", type=Path, help="run directories")
     rep.add_argument("--out", type=Path, default=None, help="where to write fig3 and report.md")
     bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime")
-    bench.add_argument("what", choices=("core", "admm", "tree", "runtime"), help="which benchmark")
+    bench.add_argument("what", choices=("core", "admm", "tree", "runtime", "safety"), help="which benchmark")
+    bench.add_argument("--seeds", type=int, default=10, help="safety: seeds per configuration (default 10)")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
                           description="dec-lct with one agent process per robot over Zenoh on loopback (or "
@@ -347,6 +348,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.bench_admm import bench_admm
 
         print(bench_admm(sizes=(48, 200) if args.quick else (48, 200, 500)))
+    elif args.what == "safety":
+        from swarm_agents.runtime.bench_safety import bench_safety
+
+        print(bench_safety(seeds=2 if args.quick else args.seeds))
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 
