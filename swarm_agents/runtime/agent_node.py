@@ -66,7 +66,7 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
               file=sys.stderr, flush=True)
         worker = asyncio.create_task(host.run())
-        await _serve_until_stop(worker, stop_sub, lambda: _all_done(host, p.steps), linger_s)
+        await _serve_until_stop(worker, stop_sub, lambda: _all_done(host, p.steps), linger_s, host.stop)
         return 0
     finally:
         if host is not None:
@@ -80,8 +80,13 @@ def _all_done(host: AgentHost, steps: int) -> bool:
 
 
 async def _serve_until_stop(worker: asyncio.Task[Any], stop_sub: Subscription, done: Callable[[], bool],
-                            linger_s: float) -> None:
-    """Until ``ctl/stop``; once ``done()`` (or the worker returned), at most ``linger_s`` more."""
+                            linger_s: float, stop_worker: Callable[[], None] | None = None) -> None:
+    """Until ``ctl/stop``; once ``done()`` (or the worker returned), at most ``linger_s`` more.
+
+    On the way out (also when cancelled) the worker is asked to stop, then cancelled, and waited for a bounded
+    time: on Python 3.11 ``asyncio.wait_for`` can swallow a cancellation that races a result, and a worker
+    that keeps running must not keep the process alive.
+    """
     stopper = asyncio.create_task(wait_for_stop(stop_sub))
     try:
         while True:
@@ -100,11 +105,11 @@ async def _serve_until_stop(worker: asyncio.Task[Any], stop_sub: Subscription, d
         if not stopper.done():
             log.warning("no stop from the sim within %.0f s of the last step; exiting", linger_s)
     finally:
+        if stop_worker is not None:
+            stop_worker()
         for t in (worker, stopper):
             t.cancel()
-        for t in (worker, stopper):
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
+        await asyncio.wait({worker, stopper}, timeout=5.0)
 
 
 async def run_planner_node(opts: RunOptions, net: NetOptions, ns: str, linger_s: float = 30.0) -> int:

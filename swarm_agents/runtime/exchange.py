@@ -4,8 +4,9 @@ N nodes with a fixed neighbour graph (the scenario's radio graph at step 0) are 
 like the agents. Round r: every node publishes one message of ``payload_bytes`` on its beacon key (QoS
 PROTOCOL, as the runtime), then waits until it has every neighbour's round-r message; then round r + 1.
 Each process uses :class:`ZenohTransport` and an asyncio inbox like :class:`AgentHost`, and subscribes either
-to its nodes' neighbours only (``selective``, what the runtime does in the router topology) or to every
-node (one wildcard). What is left out is exactly the runtime's own work: decoding, the algorithm, encoding.
+with one wildcard to every node (what the runtime does; the default of the bench) or to its nodes'
+neighbours only (``selective``). What is left out is exactly the runtime's own work: decoding, the
+algorithm, encoding.
 
 Run as ``python -m swarm_agents.runtime.exchange ...`` (the bench starts the processes); each process prints
 one JSON line: its node ids, the mean round time after ``warmup`` rounds, and its peak RSS.

@@ -165,7 +165,9 @@ class AgentHost:
         self._inbox.put_nowait(("", Sample("", b"")))  # wake the loop
 
     def stop(self) -> None:
+        """Make :meth:`run` return (at once: the loop is woken)."""
         self._stop.set()
+        self._inbox.put_nowait(("", Sample("", b"")))
 
     async def close(self) -> None:
         for t in self._pumps:

@@ -5,7 +5,8 @@ before anything starts), picks a namespace and a free port on 127.0.0.1 (or ``--
 children, each ``python -m swarm_agents.cli <role> ...`` in its own session (process group):
 
 - ``topology="router"``: a ``swarm router`` listening on the endpoint; the sim and the agent processes are
-  Zenoh clients of it (measured fastest to form and lightest at idle for many processes on a small machine);
+  Zenoh clients of it (the default: with 48 agent processes on 2 cores it formed in 1.8 s and ran 5.6 s per
+  step, the peer mesh 14.5 s and 15.5 s; with 4 processes both ran 1.6 s per step);
 - ``topology="peer"``: no router; the sim listens on the endpoint, the agents are peers that connect to it
   and mesh with each other through gossip (each listens on a free loopback port).
 

@@ -38,6 +38,8 @@ TRAFFIC: dict[str, Any] = {"queue_batches": 16, "block_timeout_ms": 60_000, "sha
 """Zenoh transport settings of every runtime session and router: a step's burst of protocol messages fanned
 out to every process must wait for slow subscribers, never make Zenoh close the link (which loses messages);
 no shared-memory transport (its watchdog misses its period under load and messages were lost)."""
+HARD_EXIT_S = 10.0
+"""After SIGINT/SIGTERM, a role process exits at the latest this long after the signal."""
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a runtime process (Python's default is 0.005 s)."""
 
@@ -161,6 +163,8 @@ def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
         def on_signal(sig: int) -> None:
             got.append(sig)
             task.cancel()
+            # the coroutine's finally blocks close the session; if anything there hangs, go anyway
+            loop.call_later(HARD_EXIT_S, _hard_exit, 128 + sig)
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal, sig)
@@ -174,6 +178,12 @@ def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
     except RunError as exc:
         print(f"swarm {role}: error: {exc}", file=sys.stderr, flush=True)
         return 2
+
+
+def _hard_exit(code: int) -> None:
+    sys.stderr.write(f"swarm: shutdown did not finish within {HARD_EXIT_S:g} s; exiting\n")
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def set_parent_death_signal() -> None:
