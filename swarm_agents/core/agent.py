@@ -258,7 +258,7 @@ class AgentCore:
         out: list[Effect] = []
         s = self.s
         while s is not None:
-            before = s.phase
+            before = (s.phase, s.tree_rounds, s.admm_round)
             if s.phase == "idle":
                 if s.obs is not None and s.links is not None:
                     out += self._start_step(s)
@@ -269,8 +269,9 @@ class AgentCore:
                 out += self._tree_round(s)
             elif s.phase == "admm":
                 out += self._admm_round(s)
-            if s.phase == before:
-                break
+            if (s.phase, s.tree_rounds, s.admm_round) == before:
+                break  # no phase change and no completed round: wait for input (a finished round may find
+                #        the next round's messages already buffered, so progress loops on)
         if s is not None and s.phase in ("beacon", "tree", "admm"):
             out.append(WakeAt(s.deadline_ns))
         return out
