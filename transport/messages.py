@@ -306,6 +306,54 @@ def _vec_map_from_wire(value: object, name: str) -> dict[int, FloatArray]:
     return out
 
 
+def _fast_uint(v: object) -> bool:
+    return type(v) is int and 0 <= v <= _INT_MAX
+
+
+def _fast_vec2(v: object) -> FloatArray | None:
+    """A frozen (2,) array if ``v`` is the wire's exact form (a list of two finite floats), else None."""
+    if type(v) is list and len(v) == 2 and type(v[0]) is float and type(v[1]) is float \
+            and math.isfinite(v[0]) and math.isfinite(v[1]):
+        return _frozen(np.array(v))
+    return None
+
+
+def _fast_triples(items: object) -> dict[int, FloatArray] | None:
+    """``{id: (2,) frozen row}`` if ``items`` is the wire's exact form of a vector map (a list of
+    ``[int id, float, float]`` with distinct ids and finite values), else None (the caller then runs the full
+    checks, which name the fault)."""
+    if type(items) is not list or len(items) > MAX_ROBOTS:
+        return None
+    ids: list[int] = []
+    flat: list[float] = []
+    isfinite = math.isfinite
+    for t in items:
+        if type(t) is not list or len(t) != 3:
+            return None
+        i, x, y = t
+        if type(i) is not int or not 0 <= i <= MAX_ID or type(x) is not float or type(y) is not float \
+                or not isfinite(x) or not isfinite(y):
+            return None
+        ids.append(i)
+        flat += (x, y)
+    if len(set(ids)) != len(ids):
+        return None
+    if not ids:
+        return {}
+    block = np.array(flat).reshape(len(ids), 2)
+    block.setflags(write=False)
+    return dict(zip(ids, block, strict=True))
+
+
+def _fast_ids(v: object, max_len: int = MAX_ROBOTS) -> tuple[int, ...] | None:
+    """The ids as a tuple if ``v`` is a list of distinct in-range ints, else None."""
+    if type(v) is not list or len(v) > max_len:
+        return None
+    if v and (set(map(type, v)) != {int} or min(v) < 0 or max(v) > _INT_MAX or len(set(v)) != len(v)):
+        return None
+    return tuple(v)
+
+
 def _vec_map_to_wire(value: Mapping[int, FloatArray]) -> list[list[float | int]]:
     return [[rid, float(v[0]), float(v[1])] for rid, v in value.items()]
 
@@ -433,6 +481,20 @@ class Message:
         return {name: _wire_value(value) for name, value in self.__dict__.items()}
 
     @classmethod
+    def unchecked(cls, **values: Any) -> Self:
+        """The message from field values that are already valid, without running the checks.
+
+        For the hot paths only: a decoder that has just checked the wire form, or a sender publishing values
+        its own code computed (the receivers validate whatever arrives). Every field must be given in its
+        stored form (tuples, read-only arrays, ``dict[int, (2,) array]``)."""
+        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        if values.keys() != set(names):
+            raise TypeError(f"{cls.__name__}.unchecked needs exactly the fields {names}")
+        obj = object.__new__(cls)
+        obj.__dict__.update((name, values[name]) for name in names)
+        return obj
+
+    @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
         """The message from its wire fields (without ``type`` and ``v``); raises ``InvalidMessage``.
 
@@ -527,6 +589,13 @@ class NodeRecord:
         _set(self, "weights", weights)
         _set(self, "group", _int(self.group, "group"))
 
+    @classmethod
+    def unchecked(cls, node: int, nbrs: tuple[int, ...], weights: tuple[float, ...], group: int) -> Self:
+        """The record from values that are already valid, without the checks (see ``Message.unchecked``)."""
+        rec = object.__new__(cls)
+        rec.__dict__.update(node=node, nbrs=nbrs, weights=weights, group=group)
+        return rec
+
     def to_wire(self) -> dict[str, Any]:
         """The record as a msgpack map."""
         return {"node": self.node, "nbrs": list(self.nbrs), "weights": list(self.weights), "group": self.group}
@@ -573,9 +642,38 @@ class TreeMsg(Message):
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
+        if wire.keys() == _TREE_FIELDS:  # fast path: the exact wire form, checked once
+            w = wire
+            raw = w["records"]
+            adopted = w["adopted"]
+            have = _fast_ids(w["have"])
+            if _fast_uint(w["rid"]) and _fast_uint(w["step"]) and _fast_uint(w["round"]) \
+                    and type(w["complete"]) is bool and have is not None and type(raw) is list \
+                    and len(raw) <= MAX_ROBOTS and type(adopted) is list and len(adopted) <= MAX_EDGES:
+                recs = [_fast_record(r) for r in raw]
+                if None not in recs and len({r.node for r in recs if r is not None}) == len(recs):
+                    return cls.unchecked(rid=w["rid"], step=w["step"], round=w["round"], records=tuple(recs),
+                                         adopted=_edges(adopted, "adopted"), complete=w["complete"], have=have)
         _fields_of(wire, [f.name for f in fields(cls)])
         records = tuple(NodeRecord.from_wire(r) for r in _seq(wire["records"], "records", MAX_ROBOTS))
         return cls(**{**wire, "records": records})
+
+
+_TREE_FIELDS: Final = frozenset(f.name for f in fields(TreeMsg))
+_RECORD_FIELDS: Final = frozenset(("node", "nbrs", "weights", "group"))
+
+
+def _fast_record(r: object) -> NodeRecord | None:
+    """The record if ``r`` is its exact wire form with valid values, else None (then the full checks run)."""
+    if type(r) is not dict or r.keys() != _RECORD_FIELDS:
+        return None
+    node, group, weights = r["node"], r["group"], r["weights"]
+    nbrs = _fast_ids(r["nbrs"])
+    if nbrs is None or not _fast_uint(node) or not _fast_uint(group) or type(weights) is not list \
+            or len(weights) != len(nbrs) or (weights and set(map(type, weights)) != {float}) \
+            or not all(map(math.isfinite, weights)):
+        return None
+    return NodeRecord.unchecked(node, nbrs, tuple(weights), group)
 
 
 @dataclass(frozen=True, eq=False)
@@ -614,16 +712,33 @@ class AdmmMsg(Message):
         _set(self, "phase", _str(self.phase, "phase", empty_ok=False))
 
     def to_wire(self) -> dict[str, Any]:
-        wire = super().to_wire()
-        wire["copies"] = _vec_map_to_wire(self.copies)
-        wire["aux"] = _vec_map_to_wire(self.aux)
-        return wire
+        own = self.own
+        return {"rid": self.rid, "step": self.step, "iteration": self.iteration,
+                "own": [float(own[0]), float(own[1])], "copies": _vec_map_to_wire(self.copies),
+                "aux": _vec_map_to_wire(self.aux), "streak": self.streak, "done": self.done, "round": self.round,
+                "phase": self.phase}
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
+        if wire.keys() == _ADMM_FIELDS:  # fast path: the exact wire form, checked once
+            w = wire
+            phase, done = w["phase"], w["done"]
+            if _fast_uint(w["rid"]) and _fast_uint(w["step"]) and _fast_uint(w["iteration"]) \
+                    and _fast_uint(w["streak"]) and _fast_uint(w["round"]) and type(done) is bool \
+                    and type(phase) is str and 0 < len(phase) <= MAX_NAME_LEN:
+                own = _fast_vec2(w["own"])
+                copies = _fast_triples(w["copies"])
+                aux = _fast_triples(w["aux"])
+                if own is not None and copies is not None and aux is not None:
+                    return cls.unchecked(rid=w["rid"], step=w["step"], iteration=w["iteration"], own=own,
+                                         copies=copies, aux=aux, streak=w["streak"], done=done, round=w["round"],
+                                         phase=phase)
         _fields_of(wire, [f.name for f in fields(cls)])
         copies, aux = _vec_map_from_wire(wire["copies"], "copies"), _vec_map_from_wire(wire["aux"], "aux")
         return cls(**{**wire, "copies": copies, "aux": aux})
+
+
+_ADMM_FIELDS: Final = frozenset(f.name for f in fields(AdmmMsg))
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,9 +27,10 @@ def beacon_from_wire(m: wire.Beacon) -> core.BeaconIn:
 
 
 def tree_to_wire(step: int, t: TreeRound) -> wire.TreeMsg:
-    return wire.TreeMsg(rid=t.sender, step=step, round=t.round,
-                        records=tuple(wire.NodeRecord(r.node, r.nbrs, r.weights, r.group) for r in t.records),
-                        adopted=t.adopted, complete=t.complete, have=t.have)
+    # hot path: our own protocol state, sent without re-checking it (receivers validate)
+    records = tuple(wire.NodeRecord.unchecked(r.node, tuple(r.nbrs), tuple(r.weights), r.group) for r in t.records)
+    return wire.TreeMsg.unchecked(rid=t.sender, step=step, round=t.round, records=records,
+                                  adopted=tuple(t.adopted), complete=t.complete, have=tuple(t.have))
 
 
 def tree_from_wire(m: wire.TreeMsg) -> core.TreeIn:
@@ -38,8 +39,10 @@ def tree_from_wire(m: wire.TreeMsg) -> core.TreeIn:
 
 
 def admm_to_wire(step: int, p: AdmmPacket) -> wire.AdmmMsg:
-    return wire.AdmmMsg(rid=p.sender, step=step, iteration=p.iteration, own=p.own, copies=dict(p.copies),
-                        aux=dict(p.duals), streak=p.streak, done=p.done, round=p.round, phase=p.phase)
+    # the hot path (one message per robot per ADMM round): our own values, sent without re-checking them;
+    # every receiver validates what arrives
+    return wire.AdmmMsg.unchecked(rid=p.sender, step=step, iteration=p.iteration, own=p.own, copies=dict(p.copies),
+                                  aux=dict(p.duals), streak=p.streak, done=p.done, round=p.round, phase=p.phase)
 
 
 class BadPhase(ValueError):
@@ -49,8 +52,8 @@ class BadPhase(ValueError):
 def admm_from_wire(m: wire.AdmmMsg) -> core.AdmmIn:
     if m.phase not in _PHASES:
         raise BadPhase(m.phase)
-    copies = {int(k): np.asarray(v) for k, v in m.copies.items()}
-    duals = {int(k): np.asarray(v) for k, v in m.aux.items()}
+    copies = dict(m.copies)  # read-only (2,) float64 rows, as validated
+    duals = dict(m.aux)
     phase: Phase = m.phase  # type: ignore[assignment]
     return core.AdmmIn(m.step, AdmmPacket(sender=m.rid, round=m.round, iteration=m.iteration, phase=phase,
                                           own=np.asarray(m.own), copies=copies, streak=m.streak, done=m.done,

@@ -91,38 +91,43 @@ def step_telemetry(draw: st.DrawFn) -> StepTelemetry:
     )
 
 
+tree_messages = st.builds(
+    TreeMsg,
+    ids,
+    steps,
+    st.integers(0, 1000),
+    st.lists(node_records(), max_size=5, unique_by=lambda r: r.node),
+    edges,
+    st.booleans(),
+    id_lists(),
+)
+admm_messages = st.builds(
+    AdmmMsg,
+    ids,
+    steps,
+    st.integers(0, 10_000),
+    vec2,
+    st.dictionaries(small_ids, vec2, max_size=6),
+    st.dictionaries(small_ids, vec2, max_size=6),
+    st.integers(0, 100),
+    st.booleans(),
+    st.integers(0, 1000),
+    st.sampled_from(["exchange", "copies", "consensus", "final"]),
+)
+hot_messages: st.SearchStrategy[Message] = st.one_of(tree_messages, admm_messages)
+"""The message kinds with a decoding fast path."""
 messages: st.SearchStrategy[Message] = st.one_of(
     st.builds(Observation, ids, steps, vec2, covariances(), vec2, st.integers(1, MAX_ROBOTS), id_lists()),
     st.builds(Links, ids, steps, id_lists()),
     st.builds(Beacon, ids, steps, vec2, covariances(), vec2, small_ids, edges),
-    st.builds(
-        TreeMsg,
-        ids,
-        steps,
-        st.integers(0, 1000),
-        st.lists(node_records(), max_size=5, unique_by=lambda r: r.node),
-        edges,
-        st.booleans(),
-        id_lists(),
-    ),
-    st.builds(
-        AdmmMsg,
-        ids,
-        steps,
-        st.integers(0, 10_000),
-        vec2,
-        st.dictionaries(small_ids, vec2, max_size=6),
-        st.dictionaries(small_ids, vec2, max_size=6),
-        st.integers(0, 100),
-        st.booleans(),
-        st.integers(0, 1000),
-        st.sampled_from(["exchange", "copies", "consensus", "final"]),
-    ),
+    tree_messages,
+    admm_messages,
     st.builds(Command, ids, steps, vec2, vec2, diags, edges),
     step_telemetry(),
     st.builds(AgentTelemetry, ids, steps, diags),
     st.builds(Control, names, bodies),
 )
+
 
 msgpack_values = st.recursive(
     st.none()
@@ -466,3 +471,95 @@ def test_peek_step_reads_only_the_step() -> None:
     assert peek_step(encode(Control("start"))) is None
     assert peek_step(b"\xc1") is None
     assert peek_step(msgpack.packb({"step": True})) is None
+
+
+# ---------------------------------------------------------------------------------------------- fast paths
+
+
+def _slow_decode(payload: bytes) -> Message | str:
+    """The reference decoder: the same payload through the full field checks only (fast paths disabled)."""
+    import transport.messages as m
+
+    saved = m._ADMM_FIELDS, m._TREE_FIELDS
+    m._ADMM_FIELDS = m._TREE_FIELDS = frozenset({"-"})  # type: ignore[misc]  # no wire form matches
+    try:
+        return decode(payload)
+    except DecodeError as exc:
+        return exc.reason
+    finally:
+        m._ADMM_FIELDS, m._TREE_FIELDS = saved  # type: ignore[misc]
+
+
+def _fast_decode(payload: bytes) -> Message | str:
+    try:
+        return decode(payload)
+    except DecodeError as exc:
+        return exc.reason
+
+
+@settings(max_examples=400)
+@given(hot_messages, st.data())
+def test_fast_paths_accept_and_reject_exactly_what_the_full_checks_do(msg: Message, data: st.DataObject) -> None:
+    """ADMM and tree messages decode through a fast path; on valid and on mutated wire forms it must give the
+    same message (bit for bit) or the same rejection reason as the full field checks."""
+    wire: dict[str, Any] = {"type": msg.TYPE, "v": msg.VERSION, **msg.to_wire()}
+    if data.draw(st.booleans()):  # mutate one value anywhere (a field, a row, a record entry)
+        container: dict[str, Any] | list[Any] = wire
+        while True:
+            slot: Any = data.draw(st.sampled_from(sorted(container)) if isinstance(container, dict)
+                                  else st.integers(0, len(container) - 1))
+            inner = container[slot]
+            if isinstance(inner, dict | list) and inner and data.draw(st.booleans()):
+                container = inner
+                continue
+            container[slot] = data.draw(msgpack_values | st.floats(allow_nan=True) | st.integers(-5, 5))
+            break
+    payload = bytes(msgpack.packb(wire, use_bin_type=True))
+    fast, slow = _fast_decode(payload), _slow_decode(payload)
+    assert type(fast) is type(slow)
+    assert fast == slow
+    if isinstance(fast, Message):
+        assert isinstance(slow, Message) and _array_bits(fast) == _array_bits(slow)
+        assert all(not v.flags.writeable for v in (*fast.__dict__.get("copies", {}).values(),
+                                                   *fast.__dict__.get("aux", {}).values()))
+
+
+def _set_path(wire: dict[str, Any], path: tuple[Any, ...], value: object) -> None:
+    target: Any = wire
+    for p in path[:-1]:
+        target = target[p]
+    target[path[-1]] = value
+
+
+_ADMM_BASE = AdmmMsg(3, 7, 2, [0.5, -0.25], {1: [1.0, 2.0], 4: [3.0, 4.0]}, {1: [0.1, 0.2]}, 1, False, 5, "exchange")
+_TREE_BASE = TreeMsg(3, 7, 2, [NodeRecord(3, [1, 4], [0.5, 0.25], 0), NodeRecord(4, [3], [0.25], 1)],
+                     [(1, 3)], False, [3, 4])
+_NAN, _INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(("base", "path", "value"), [
+    *[(_ADMM_BASE, path, v) for path, v in [
+        (("own", 0), _INF), (("own", 1), _NAN), (("own", 0), 1), (("own", 0), True), (("own",), [1.0]),
+        (("copies", 0, 0), -1), (("copies", 0, 0), 1.0), (("copies", 0, 0), True), (("copies", 0, 0), 2**53 + 1),
+        (("copies", 0, 0), 4), (("copies", 0, 1), _NAN), (("copies", 0, 2), 3), (("copies", 0), [1, 2.0]),
+        (("copies",), {}), (("aux", 0, 2), -_INF), (("rid",), -1), (("rid",), True), (("step",), 2**63),
+        (("iteration",), 1.0), (("streak",), -2), (("round",), None), (("done",), 1), (("phase",), ""),
+        (("phase",), "x" * 65), (("phase",), 3), (("copies",), [[i, 0.0, 0.0] for i in range(10_001)]),
+    ]],
+    *[(_TREE_BASE, path, v) for path, v in [
+        (("records", 0, "nbrs"), [1, 1]), (("records", 0, "nbrs"), [-1, 4]), (("records", 0, "nbrs"), [1.0, 4]),
+        (("records", 0, "nbrs"), [True, 4]), (("records", 0, "weights"), [_NAN, 0.25]),
+        (("records", 0, "weights"), [1, 0.25]), (("records", 0, "weights"), [0.5]), (("records", 0, "node"), 4),
+        (("records", 0, "group"), -1), (("records", 0, "extra"), 1), (("records", 1), [4, [3], [0.25], 1]),
+        (("have",), [3, 3]), (("have",), [3.0]), (("complete",), 1), (("adopted",), [[1, 1]]),
+        (("adopted",), [[1, -3]]), (("round",), -1), (("records",), {}),
+    ]],
+])
+def test_fast_paths_treat_each_defect_like_the_full_checks(base: Message, path: tuple[Any, ...], value: object) -> None:
+    wire: dict[str, Any] = {"type": base.TYPE, "v": base.VERSION, **base.to_wire()}
+    _set_path(wire, path, value)
+    payload = bytes(msgpack.packb(wire, use_bin_type=True))
+    fast, slow = _fast_decode(payload), _slow_decode(payload)
+    assert type(fast) is type(slow) and fast == slow  # a reason string, or (ints for floats) the same message
+    if isinstance(fast, Message):
+        assert isinstance(slow, Message) and _array_bits(fast) == _array_bits(slow)
