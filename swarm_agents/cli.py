@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("what", choices=("core", "admm", "tree", "runtime", "safety"), help="which benchmark")
     bench.add_argument("--seeds", type=int, default=10, help="safety: seeds per configuration (default 10)")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    bench.add_argument("--workers", type=int, default=1, metavar="W",
+                       help="safety: configurations run in W parallel processes; complete run directories under "
+                            "runs/bench-safety are reused (default 1)")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
                           description="dec-lct with one agent process per robot over Zenoh on loopback (or "
                           "--transport memory), then every other method in memory, then the comparison table.")
@@ -351,7 +354,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "safety":
         from swarm_agents.runtime.bench_safety import bench_safety
 
-        print(bench_safety(seeds=2 if args.quick else args.seeds))
+        if args.workers < 1:
+            print(f"swarm bench: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+            return 2
+        print(bench_safety(seeds=2 if args.quick else args.seeds, workers=args.workers))
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 

@@ -9,6 +9,9 @@ and the estimator's mean NEES. Every run directory is kept under ``--out`` for `
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import json
+import os
 import statistics
 import sys
 import time
@@ -20,21 +23,68 @@ from .run import RunOptions, run_memory
 CONFIGS = (("raw", "paper48"), ("kalman", "paper48-kf"))
 
 
+Job = tuple[str, str, int]  # (scenario, method, seed)
+
+
+def _run_one(job: Job, steps: int | None, out: Path) -> dict[str, Any]:
+    scenario, method, seed = job
+    return run_memory(RunOptions(scenario=scenario, method=method, seed=seed, steps=steps, progress=False,
+                                 out=_run_dir(out, job), transport="memory"))
+
+
+def _run_dir(out: Path, job: Job) -> Path:
+    scenario, method, seed = job
+    return out / f"{scenario}-{method}-s{seed}"
+
+
+def _finished(out: Path, job: Job, steps: int | None) -> dict[str, Any] | None:
+    """The summary of a complete earlier run of ``job`` under ``out`` (same step count), if there is one."""
+    path = _run_dir(out, job) / "summary.json"
+    try:
+        s: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    requested = s.get("steps_requested")
+    complete = requested is not None and s.get("steps_completed") == requested
+    return s if complete and (steps is None or requested == steps) else None
+
+
 def bench_safety(seeds: int = 10, methods: tuple[str, ...] = ("dec-lct", "mccst"), steps: int | None = None,
-                 out: Path = Path("runs/bench-safety"), progress: bool = True) -> str:
-    rows: list[dict[str, Any]] = []
-    for _estimator, scenario in CONFIGS:
-        for method in methods:
-            for seed in range(seeds):
-                t0 = time.perf_counter()
-                s = run_memory(RunOptions(scenario=scenario, method=method, seed=seed, steps=steps, progress=False,
-                                          out=out / f"{scenario}-{method}-s{seed}", transport="memory"))
-                rows.append(s)
-                if progress:
-                    print(f"[bench safety] {scenario} {method} seed {seed}: {time.perf_counter() - t0:.0f} s, "
-                          f"collisions {s['collisions']}, negative-margin steps {s['steps_negative_margin']}, "
-                          f"min lambda2 {s['min_lambda2']:.4f}", file=sys.stderr, flush=True)
-    return table(rows)
+                 out: Path = Path("runs/bench-safety"), progress: bool = True, workers: int = 1,
+                 resume: bool = True) -> str:
+    """Run every (scenario, method, seed) and return the markdown table. ``workers`` > 1 runs configurations
+    in parallel processes (each single-threaded); ``resume`` reuses complete run directories under ``out``."""
+    jobs: list[Job] = [(sc, m, seed) for _est, sc in CONFIGS for m in methods for seed in range(seeds)]
+    rows: dict[Job, dict[str, Any]] = {}
+    todo: list[Job] = []
+    for job in jobs:
+        done = _finished(out, job, steps) if resume else None
+        if done is not None:
+            rows[job] = done
+        else:
+            todo.append(job)
+    if progress and rows:
+        print(f"[bench safety] reusing {len(rows)} complete runs under {out}", file=sys.stderr, flush=True)
+
+    def report(job: Job, s: dict[str, Any], wall: float) -> None:
+        rows[job] = s
+        if progress:
+            print(f"[bench safety] {len(rows)}/{len(jobs)} {job[0]} {job[1]} seed {job[2]}: {wall:.0f} s, "
+                  f"collisions {s['collisions']}, negative-margin steps {s['steps_negative_margin']}, "
+                  f"min lambda2 {s['min_lambda2']:.4f}", file=sys.stderr, flush=True)
+
+    if workers <= 1:
+        for job in todo:
+            t0 = time.perf_counter()
+            report(job, _run_one(job, steps, out), time.perf_counter() - t0)
+    else:
+        os.environ.update({k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
+        with concurrent.futures.ProcessPoolExecutor(workers) as pool:
+            started = {pool.submit(_run_one, job, steps, out): (job, time.perf_counter()) for job in todo}
+            for fut in concurrent.futures.as_completed(started):
+                job, t0 = started[fut]
+                report(job, fut.result(), time.perf_counter() - t0)
+    return table([rows[j] for j in jobs])
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -63,8 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="dec-lct,mccst")
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-safety"))
+    ap.add_argument("--workers", type=int, default=1, help="configurations run in parallel processes")
+    ap.add_argument("--fresh", action="store_true", help="rerun configurations that have a complete run dir")
     a = ap.parse_args(argv)
-    print(bench_safety(a.seeds, tuple(a.methods.split(",")), a.steps, a.out))
+    print(bench_safety(a.seeds, tuple(a.methods.split(",")), a.steps, a.out, workers=a.workers, resume=not a.fresh))
     return 0
 
 
