@@ -115,8 +115,15 @@ class TreeProtocol:
         return msg
 
     def on_round(self, received: Mapping[int, TreeRound]) -> None:
-        """Absorb the neighbours' messages of the current round (missing senders are simply absent)."""
+        """Absorb the neighbours' messages of the current round (missing senders are simply absent).
+
+        Only graph neighbours count: a robot in radio range but beyond R_c (by the measured positions) is
+        not an edge, and its records would let another component's nodes into this robot's view, which then
+        never closes (the flooding forwards records along graph edges only)."""
+        nbrs = self.own.nbrs
         for sender in sorted(received):
+            if sender not in nbrs:
+                continue
             msg = received[sender]
             for rec in msg.records:
                 self.records.setdefault(rec.node, rec)
@@ -203,10 +210,13 @@ class _GroupLookup(Sequence[int]):
 
 
 def flood_sync(records: Iterable[NodeRecord], live: Iterable[int], previous: tuple[Edge, ...] = (),
-               budget: int = 200, drop: object = None) -> dict[int, TreeProtocol]:
+               budget: int = 200, drop: object = None,
+               radio: Mapping[int, Iterable[int]] | None = None) -> dict[int, TreeProtocol]:
     """Run the protocol for every robot with synchronous rounds (tests and benchmarks).
 
-    ``drop``: optional callable (sender, receiver, round) -> bool that loses a message.
+    ``drop``: optional callable (sender, receiver, round) -> bool that loses a message. ``radio``: who hears
+    whom (robot -> robots in radio range, a superset of the graph neighbours), as in the runtime, where a
+    broadcast reaches every robot in radio range; default: the graph neighbours.
     """
     live_set = frozenset(live)
     protos = {r.node: TreeProtocol(r.node, r, live_set, previous) for r in records}
@@ -217,7 +227,8 @@ def flood_sync(records: Iterable[NodeRecord], live: Iterable[int], previous: tup
         for rid, p in protos.items():
             if p.done:
                 continue
-            got = {nb: out[nb] for nb in p.neighbours if nb in out
+            hears = p.neighbours if radio is None else radio[rid]
+            got = {nb: out[nb] for nb in hears if nb in out
                    and not (callable(drop) and drop(nb, rid, p.round))}
             p.on_round(got)
     return protos

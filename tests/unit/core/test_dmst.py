@@ -152,3 +152,49 @@ def test_handshake_keeps_previous_edge_when_partner_did_not_complete() -> None:
     # 1 and 2 never agree on the new tree: the old edge (1, 2) stays enforced at both ends
     assert (1, 2) in protos[1].enforced()
     assert (1, 2) in protos[2].enforced()
+
+
+def _radio_superset(recs: list[NodeRecord], extra: int, seed: int) -> dict[int, set[int]]:
+    """Radio neighbours = graph neighbours plus ``extra`` random radio-only links (in range, beyond R_c)."""
+    radio = {r.node: set(r.nbrs) for r in recs}
+    rng = random.Random(seed)
+    nodes = sorted(radio)
+    while extra > 0:
+        i, j = rng.sample(nodes, 2)
+        if j not in radio[i]:
+            radio[i].add(j)
+            radio[j].add(i)
+            extra -= 1
+    return radio
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_radio_only_links_do_not_leak_records_across_components(seed: int) -> None:
+    """Regression: robots hear every robot in radio range, but records of a robot that is not a graph
+    neighbour must not enter the view, or the view never closes and the step burns the whole round budget."""
+    a, _, _ = geometric(8, seed)
+    b, _, _ = geometric(8, seed + 100)
+    recs = a + [NodeRecord(r.node + 8, r.group, tuple(j + 8 for j in r.nbrs), r.weights) for r in b]
+    radio = _radio_superset(recs, extra=6, seed=seed)
+    previous = ((0, 1),)
+    g = nx.Graph()
+    g.add_nodes_from(range(16))
+    g.add_edges_from((r.node, j) for r in recs for j in r.nbrs)
+    protos = flood_sync(recs, range(16), previous=previous, budget=64, radio=radio)
+    assert all(p.done for p in protos.values())
+    assert max(p.round for p in protos.values()) <= max(nx.diameter(g.subgraph(c)) for c in
+                                                        nx.connected_components(g)) + 1
+    for p in protos.values():
+        assert p.tree_status() == "graph_disconnected" and p.full_tree() == previous
+        component = nx.node_connected_component(g, p.rid)
+        assert set(p.records) == component
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_radio_only_links_leave_the_tree_of_a_connected_graph_unchanged(seed: int) -> None:
+    recs, w, groups = geometric(20, seed)
+    ref = lct(range(20), w, groups)
+    protos = flood_sync(recs, range(20), budget=80, radio=_radio_superset(recs, extra=10, seed=seed))
+    assert all(p.done for p in protos.values())
+    if ref.status == "ok":
+        assert all(p.full_tree() == ref.edges for p in protos.values())
