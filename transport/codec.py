@@ -24,7 +24,7 @@ import msgpack
 
 from transport.messages import MAX_EDGES, MESSAGE_TYPES, REASONS, InvalidMessage, Message
 
-__all__ = ["DEFAULT_MAX_BYTES", "DecodeError", "decode", "encode", "peek_step"]
+__all__ = ["DEFAULT_MAX_BYTES", "DecodeError", "decode", "decode_wire", "encode", "peek_step", "unpack", "wire_step"]
 
 DEFAULT_MAX_BYTES: Final = 4 * 1024 * 1024
 """Largest payload ``decode`` accepts by default (and ``encode`` produces)."""
@@ -79,6 +79,23 @@ def _unpack(payload: bytes | bytearray | memoryview, max_bytes: int) -> object:
         raise DecodeError("not_msgpack", type(exc).__name__) from None
 
 
+def unpack(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> dict[str, Any]:
+    """The envelope of ``payload`` (size limit, msgpack with strict limits, a map), not yet validated.
+
+    For receivers that look at the step before paying for validation (see :func:`wire_step`); pass the
+    result to :func:`decode_wire`. Raises ``DecodeError``."""
+    wire = _unpack(payload, max_bytes)
+    if not isinstance(wire, dict):
+        raise DecodeError("not_a_map", type(wire).__name__)
+    return wire
+
+
+def wire_step(wire: Mapping[str, Any]) -> int | None:
+    """The integer ``step`` field of an unpacked envelope, or None; never raises."""
+    step = wire.get("step")
+    return step if type(step) is int else None
+
+
 @overload
 def decode(
     payload: bytes | bytearray | memoryview,
@@ -111,9 +128,25 @@ def decode(
     ``expected_type``: the only acceptable message class. ``key_rid``: the sender id the key names; it must
     equal ``msg.rid``. ``step_window=(lo, hi)``: ``lo <= msg.step <= hi`` is required.
     """
-    wire = _unpack(payload, max_bytes)
-    if not isinstance(wire, dict):
-        raise DecodeError("not_a_map", type(wire).__name__)
+    return decode_wire(unpack(payload, max_bytes), expected_type, key_rid, step_window)
+
+
+@overload
+def decode_wire(wire: dict[str, Any], expected_type: type[M], key_rid: int | None = None,
+                step_window: tuple[int, int] | None = None) -> M: ...
+
+
+@overload
+def decode_wire(wire: dict[str, Any], expected_type: None = None, key_rid: int | None = None,
+                step_window: tuple[int, int] | None = None) -> Message: ...
+
+
+def decode_wire(wire: dict[str, Any], expected_type: type[Message] | None = None, key_rid: int | None = None,
+                step_window: tuple[int, int] | None = None) -> Message:
+    """:func:`decode` of an envelope from :func:`unpack` (which it consumes: the dict is modified).
+
+    A sender id that differs from the key's is rejected before the fields are validated (a spoofed message
+    costs no more than its unpacking); the reason is the same as after validation."""
     version = wire.pop("v", None)
     if type(version) is not int or version != _WIRE_VERSION:
         raise DecodeError("bad_version", repr(version)[:40])
@@ -123,6 +156,10 @@ def decode(
         raise DecodeError("unknown_type", repr(tag)[:40])
     if expected_type is not None and cls is not expected_type:
         raise DecodeError("unexpected_type", f"{tag}, expected {expected_type.TYPE}")
+    if key_rid is not None:
+        claimed = wire.get("rid")
+        if type(claimed) is int and claimed != key_rid:  # malformed ids are left to the field checks
+            raise DecodeError("sender_mismatch", f"key names {key_rid}, payload says {claimed}")
     try:
         msg = cls.from_wire(wire)
     except InvalidMessage as exc:
@@ -146,5 +183,4 @@ def peek_step(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_
         wire = _unpack(payload, max_bytes)
     except DecodeError:
         return None
-    step = wire.get("step") if isinstance(wire, Mapping) else None
-    return step if type(step) is int else None
+    return wire_step(wire) if isinstance(wire, Mapping) else None

@@ -563,3 +563,23 @@ def test_fast_paths_treat_each_defect_like_the_full_checks(base: Message, path: 
     assert type(fast) is type(slow) and fast == slow  # a reason string, or (ints for floats) the same message
     if isinstance(fast, Message):
         assert isinstance(slow, Message) and _array_bits(fast) == _array_bits(slow)
+
+
+def test_a_spoofed_sender_is_rejected_before_its_fields_are_validated(monkeypatch: pytest.MonkeyPatch) -> None:
+    payload = encode(AdmmMsg(7, 1, 1, [0.0, 0.0], {j: [0.0, 0.0] for j in range(500)}))
+    validated: list[str] = []
+    monkeypatch.setattr(AdmmMsg, "from_wire", classmethod(lambda cls, w: validated.append("x")))  # type: ignore[misc]
+    with pytest.raises(DecodeError) as exc:
+        decode(payload, AdmmMsg, key_rid=3)
+    assert exc.value.reason == "sender_mismatch" and not validated
+
+
+def test_unpack_then_decode_wire_is_decode() -> None:
+    msg = Beacon(4, 9, [1.0, 2.0], [[1.0, 0.0], [0.0, 1.0]], [0.5, 0.5], 2, [(1, 4)])
+    payload = encode(msg)
+    wire = codec.unpack(payload)
+    assert codec.wire_step(wire) == 9 == peek_step(payload)
+    assert codec.decode_wire(wire, Beacon, key_rid=4, step_window=(9, 9)) == msg == decode(payload, Beacon, 4)
+    with pytest.raises(DecodeError) as exc:
+        codec.unpack(msgpack.packb([1, 2]))
+    assert exc.value.reason == "not_a_map"
