@@ -159,6 +159,7 @@ class _StepState:
     admm_needed: frozenset[int] | None = None
     timeouts: int = 0
     half_split: int = 0
+    static_bodies: int = 0
 
 
 class AgentCore:
@@ -412,6 +413,7 @@ class AgentCore:
         safety = [canonical(self.rid, j) for j in sorted(mutual)]
         rows = problem.build_rows(self.cfg, self.spec, x, c, safety, conn, robots=[self.rid])
         rows = self._with_half_split(s, rows, x, c, one_sided)
+        rows = self._with_static_bodies(s, rows)
         local = LocalProblem.from_rows(self.rid, rows, s.u_nom)
         stop = proto.diameter() + 2
         # copies start at the partners' nominal controls, or at last step's values where we have them
@@ -445,6 +447,47 @@ class AgentCore:
         return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
                               np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
                               np.concatenate([rows.sa, a_h]), np.concatenate([rows.sb, b_h]))
+
+    def _dead_bodies(self, s: _StepState) -> dict[int, BeaconIn]:
+        """Robots that are gone (out of the sim's alive set, or lost by liveliness) whose last beacon puts them
+        within R_c: the sim keeps a dead robot where it stopped, so it is a static body to keep clear of."""
+        assert s.obs is not None and s.x_hat is not None
+        alive = set(s.obs.alive)
+        out: dict[int, BeaconIn] = {}
+        for j, b in sorted(self.last_beacons.items()):
+            if j == self.rid or (j in alive and j not in self.lost):
+                continue
+            d = b.x_hat - s.x_hat
+            if float(np.hypot(d[0], d[1])) <= self.cfg.r_comm_m + self.cfg.alpha_mps * self.cfg.dt_s:
+                out[j] = b
+        return out
+
+    def _with_static_bodies(self, s: _StepState, rows: problem.RowSet) -> problem.RowSet:
+        """A dead robot's safety row with its control fixed at zero: the whole row is ours (theta = 1, 3.5).
+
+        Its position is its last beacon's estimate moved towards us by one step of motion (it applied one more
+        command before the sim froze it), with that beacon's covariance."""
+        bodies = self._dead_bodies(s)
+        if not bodies:
+            return rows
+        assert s.x_hat is not None and s.cov is not None
+        x = np.full((self.n, 2), np.nan)
+        c = np.full((self.n, 2, 2), np.nan)
+        x[self.rid], c[self.rid] = s.x_hat, s.cov
+        step_m = self.cfg.alpha_mps * self.cfg.dt_s
+        for j, b in bodies.items():
+            d = s.x_hat - b.x_hat
+            nrm = float(np.hypot(d[0], d[1]))
+            x[j] = b.x_hat + (d / nrm * min(step_m, 0.5 * nrm) if nrm > 0 else 0.0)
+            c[j] = b.cov
+        pairs = [canonical(self.rid, j) for j in bodies]
+        pi, _, ai, aj, b_row, _ = problem.build_pair_rows(self.cfg, self.spec, x, c, pairs, [])
+        own_a = np.where((pi == self.rid)[:, None], ai, aj)
+        (a_s, b_s), _ = barrier.half_split(own_a, own_a, b_row, theta=1.0)
+        s.static_bodies = len(pairs)
+        return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
+                              np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
+                              np.concatenate([rows.sa, a_s]), np.concatenate([rows.sb, b_s]))
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm
@@ -485,6 +528,7 @@ class AgentCore:
             "tree_fallback": float(s.tree is not None and s.tree.tree_status() != "ok"),
             "tree_edges_incident": float(len(s.enforced)),
             "half_split_partners": float(len(res.half_split_partners) + s.half_split),
+            "static_bodies": float(s.static_bodies),
             "anchored": float(res.applied == "anchored"),
             "infeasible": float(res.status == "local_infeasible"),
             "timeouts": float(s.timeouts),

@@ -1,0 +1,81 @@
+"""A dead robot is a static body: the others keep clear of where it stopped (ARCHITECTURE.md 5).
+
+Two robots; robot 1 stands between robot 0 and robot 0's target and dies after the first step. The sim
+would freeze it there; robot 0 only has robot 1's last beacon. Reference: the geometry of the closed loop
+(true distance between robot 0 and the frozen robot 1 at every step), and the same loop with robot 1
+still alive and standing still, which the ordinary safety rows handle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sim_server.scenario import load_scenario
+from swarm_agents.core import agent as core
+from swarm_agents.runtime.setup import control_config
+
+X0 = np.array([0.0, 0.0])
+X1 = np.array([0.3, 0.02])  # in robot 0's way, within R_c
+TARGET0 = np.array([1.2, 0.0])
+STEPS = 80
+
+
+def _publishes(effects: list[core.Effect], sender: int, step: int) -> list[core.Event]:
+    out: list[core.Event] = []
+    for e in effects:
+        if isinstance(e, core.Publish):
+            body = e.body
+            if isinstance(body, core.BeaconOut):
+                out.append(core.BeaconIn(sender, step, body.x_hat, body.cov, body.u_nom, body.group, body.tree_edges))
+            elif e.kind == "tree":
+                out.append(core.TreeIn(step, body))  # type: ignore[arg-type]
+            else:
+                out.append(core.AdmmIn(step, body))  # type: ignore[arg-type]
+    return out
+
+
+def _command(effects: list[core.Effect]) -> np.ndarray | None:
+    return next((e.u for e in effects if isinstance(e, core.CommandOut)), None)
+
+
+def _closed_loop(robot1_dies: bool) -> float:
+    """Smallest true distance from robot 0 to robot 1 over the run (measurements exact, covariance given)."""
+    cfg = dataclasses.replace(control_config(load_scenario("paper48")), obstacles=())
+    cov = np.diag([0.003, 0.004]) * 0.05
+    cores = {r: core.AgentCore(r, 0, 2, cfg, "dec-lct") for r in (0, 1)}
+    x = {0: X0.copy(), 1: X1.copy()}
+    targets = {0: TARGET0, 1: X1}
+    closest = np.inf
+    for k in range(STEPS):
+        live = (0, 1) if (k == 0 or not robot1_dies) else (0,)
+        inbox: dict[int, list[core.Event]] = {
+            r: [core.ObsIn(k, x[r].copy(), cov, targets[r], live), core.LinksIn(k, tuple(j for j in live if j != r))]
+            for r in live}
+        u: dict[int, np.ndarray] = {}
+        while any(inbox.values()):
+            for r in live:
+                batch, inbox[r] = inbox[r], []
+                if not batch:
+                    continue
+                eff = cores[r].handle_many(batch, now_ns=0)
+                for j in live:
+                    if j != r:
+                        inbox[j] += _publishes(eff, r, k)
+                if (cmd := _command(eff)) is not None:
+                    u[r] = cmd
+        assert set(u) == set(live), f"step {k}: robots {set(live) - set(u)} did not finish"
+        for r in live:
+            x[r] = x[r] + cfg.dt_s * u[r]
+        closest = min(closest, float(np.linalg.norm(x[0] - x[1])))
+    assert np.linalg.norm(x[0] - X0) > 0.1  # robot 0 did travel
+    return closest
+
+
+def test_robots_keep_clear_of_a_dead_robot_where_it_stopped() -> None:
+    dead = _closed_loop(robot1_dies=True)
+    alive = _closed_loop(robot1_dies=False)
+    diameter = 2 * 0.03
+    assert dead > diameter, f"robot 0 came within {dead:.3f} m of the dead robot"
+    assert alive > diameter
