@@ -7,7 +7,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export OMP_NUM_THREADS := 1
 
-.PHONY: demo test lint unit bench clean
+.PHONY: demo test lint unit bench reliability clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,6 +33,10 @@ bench: $(STAMP)
 	$(BIN)/swarm bench core
 	$(BIN)/swarm bench admm
 	$(BIN)/swarm bench tree
+
+# dec-lct on paper48 under fault plans, in memory (3 seeds x 7 plans: long, about 4 min per run)
+reliability: $(STAMP)
+	$(BIN)/swarm bench reliability
 
 clean:
 	rm -rf $(VENV) runs .mypy_cache .ruff_cache

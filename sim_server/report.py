@@ -1,8 +1,12 @@
-"""``swarm report RUN_DIR...``: compare finished runs in a markdown table and one overlaid Fig. 3.
+"""``swarm report RUN_DIR...``: compare finished runs in a markdown table and one overlaid Fig. 3, and with
+``--snapshot-steps K,...`` the Fig. 2 snapshots of every run at those steps.
 
 Each run directory must hold ``summary.json`` and ``metrics.csv`` as written by ``rundir``. The table
-has one row per run (columns ``TABLE_COLUMNS``); the figure and a copy of the table (``report.md``) go to
-the output directory, by default ``<parent of the first run>/report``.
+has one row per run (columns ``TABLE_COLUMNS``); the figure (one curve per run in each of Fig. 3's four
+panels) and a copy of the table (``report.md``) go to the output directory, by default
+``<parent of the first run>/report``. Snapshots need the run's ``recording.mcap``: the arena's obstacles,
+the robots (true positions after step k) by subgroup, the enforced tree edges and the targets of step k, and
+every robot's trajectory over steps 0..k, in ``fig2_<run>_step<k>.png``.
 
 Kept out: recomputing metrics (the run directories are the record) and printing (the CLI prints).
 """
@@ -11,11 +15,15 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sim_server.figures import fig3_metrics
+import numpy as np
+
+from sim_server.figures import fig2_snapshot, fig3_metrics
+from sim_server.recording import Recording, RecordingError, read_recording, recording_path
 from sim_server.rundir import MetricsRow, load_metrics_csv
 
 OPTIONAL_COLUMNS = frozenset({"estimator", "nees_mean", "nees_max"})
@@ -79,12 +87,75 @@ def table(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def report(run_dirs: Sequence[Path | str], out: Path | str | None = None) -> str:
-    """Load every run, write ``fig3_metrics.png`` and ``report.md`` to ``out``, return the markdown table."""
+def parse_steps(text: str) -> tuple[int, ...]:
+    """``"0,100,249"`` -> (0, 100, 249): distinct steps >= 0 in the given order; ``ReportError`` otherwise."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit():
+            raise ReportError(f"--snapshot-steps {text!r}: expected steps >= 0 separated by commas, e.g. 0,100,249")
+        if int(part) not in out:
+            out.append(int(part))
+    return tuple(out)
+
+
+def _recording(run: Path, steps: Sequence[int]) -> Recording:
+    path = recording_path(run)
+    if not path.is_file():
+        raise ReportError(f"{path}: missing; --snapshot-steps needs the recording `swarm run` writes "
+                          "(or leave --snapshot-steps out)")
+    try:
+        rec = read_recording(path)
+    except RecordingError as err:
+        raise ReportError(str(err).splitlines()[0]) from None
+    if not rec.steps:
+        raise ReportError(f"{path}: holds no complete step; --snapshot-steps needs a run that ran")
+    last = rec.steps[-1]["step"]
+    beyond = [k for k in steps if k > last]
+    if beyond:
+        raise ReportError(f"{run}: --snapshot-steps {beyond[0]} is beyond the run, whose recording ends at step "
+                          f"{last}; pick steps 0..{last}")
+    return rec
+
+
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_") or "run"
+
+
+def snapshots(run: Path, rec: Recording, steps: Sequence[int], out_dir: Path, label: str) -> list[Path]:
+    """Fig. 2 of ``run`` at each of ``steps`` (all within ``rec``): ``out_dir/fig2_<label>_step<k>.png``."""
+    meta = rec.meta
+    by_step = {s["step"]: s for s in rec.steps}
+    order = sorted(by_step)
+    n = rec.steps[0]["truth"].shape[0]
+    groups = np.asarray(meta.get("groups") or [0] * n, dtype=np.int64)
+    if groups.shape != (n,):
+        groups = np.zeros(n, dtype=np.int64)
+    names = [str(x) for x in meta.get("group_names") or []]
+    obstacles = np.asarray(meta.get("obstacles") or [], dtype=np.float64).reshape(-1, 2)
+    radius = float(meta.get("obstacle_radius_m") or 0.2)
+    paths = []
+    for k in steps:
+        if k not in by_step:
+            raise ReportError(f"{run}: step {k} is missing from the recording (a gap); pick another step")
+        step = by_step[k]
+        trails = np.stack([by_step[j]["truth"] for j in order if j <= k])
+        title = f"{meta.get('scenario', run.name)} {meta.get('method', '')}, step {k}".replace("  ", " ")
+        paths.append(fig2_snapshot(step["truth"], groups, names, obstacles, radius, step["edges"], step["targets"],
+                                   out_dir / f"fig2_{_slug(label)}_step{k:04d}.png", title=title, trails=trails))
+    return paths
+
+
+def report(run_dirs: Sequence[Path | str], out: Path | str | None = None,
+           snapshot_steps: Sequence[int] | str | None = None) -> str:
+    """Load every run, write ``fig3_metrics.png`` and ``report.md`` to ``out`` (and with ``snapshot_steps`` the
+    Fig. 2 snapshots of every run at those steps), return the markdown table."""
     runs = [Path(r) for r in run_dirs]
     if not runs:
         raise ReportError("no run directories given; pass one or more RUN_DIR written by `swarm run --out`")
+    steps = parse_steps(snapshot_steps) if isinstance(snapshot_steps, str) else tuple(snapshot_steps or ())
     loaded = [_load(r) for r in runs]
+    recordings = [_recording(r, steps) for r in runs] if steps else []
     summaries = [s for s, _ in loaded]
     out_dir = Path(out) if out is not None else runs[0].resolve().parent / "report"
     try:
@@ -95,6 +166,10 @@ def report(run_dirs: Sequence[Path | str], out: Path | str | None = None) -> str
     fig_path = fig3_metrics({lab: rows for lab, (_, rows) in zip(labels, loaded, strict=True)},
                             out_dir / "fig3_metrics.png", title="Fig. 3: " + ", ".join(labels))
     text = table(summaries)
-    (out_dir / "report.md").write_text(f"# Run comparison\n\n{text}\n\n![Fig. 3]({fig_path.name})\n",
-                                       encoding="utf-8")
+    doc = f"# Run comparison\n\n{text}\n\n![Fig. 3]({fig_path.name})\n"
+    for run, rec, label in zip(runs, recordings, labels, strict=False):
+        pngs = snapshots(run, rec, steps, out_dir, label)
+        doc += f"\n## Fig. 2: {label}\n\n" + "".join(f"![{label}, step {k}]({p.name})\n"
+                                                      for k, p in zip(steps, pngs, strict=True))
+    (out_dir / "report.md").write_text(doc, encoding="utf-8")
     return text

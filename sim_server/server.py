@@ -6,21 +6,32 @@ integrate, compute the metrics from truth, publish telemetry and append to the r
 recording. With ``realtime_hz`` the step runs on a wall-clock period instead and the deadline is the period.
 Commands are validated (sender id in the key equals the payload, the step is the current one); anything
 else is counted per reason and dropped. Kept out: any robot-side math (the sim is the oracle).
+
+Failures (ARCHITECTURE.md 5). Given the robots' liveliness subscription (``alive_sub``, ``<ns>/alive/*``), the
+server keeps the set of robots whose token is up. At every step boundary a live robot whose token is gone is
+frozen in the World (a static body, out of the ``alive`` tuple, the radio links and the live-robot metrics)
+and a frozen robot whose token is back (a restarted agent) is unfrozen: it gets observations again and moves
+from where it stopped. Both are logged in ``SimStats.robot_events`` with the first step they affect. A death
+scheduled with :meth:`kill_at` (``--kill``) is applied at its step boundary; with liveliness the step waits
+for the token to go first. While a step collects commands, a robot whose token goes away is no longer waited
+for (and not counted missing); a robot that is up but silent (a hung process: Zenoh keeps its token until the
+lease expires) is waited for until the step deadline and counted missing, as before.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from transport import codec, keyexpr
-from transport.base import QoS, Subscription, Transport
+from transport.base import LivelinessSubscription, QoS, Subscription, SubscriptionClosed, Transport
 from transport.droplog import DropLog
 from transport.messages import Command, Links, Observation, StepTelemetry
 
@@ -32,6 +43,8 @@ from .world import World
 
 log = logging.getLogger("sim_server")
 F = NDArray[np.float64]
+_LIVELINESS_POLL_S = 0.2
+"""While collecting commands, how often the set of robots to wait for is re-read (a robot may die meanwhile)."""
 
 
 @dataclass(frozen=True)
@@ -71,10 +84,26 @@ class StepRecord:
     nees: F = field(default_factory=lambda: np.zeros(0))
 
 
+@dataclass(frozen=True)
+class RobotEvent:
+    """A robot left (``died``: its liveliness token went away) or came back (``rejoined``); ``step`` is the first
+    step it affects (the first step the robot is frozen, or the first it gets an observation again)."""
+
+    step: int
+    robot: int
+    event: str
+
+    def as_dict(self) -> dict[str, int | str]:
+        return {"step": self.step, "robot": self.robot, "event": self.event}
+
+
 @dataclass
 class SimStats:
     missing_commands: int = 0
     records: list[StepRecord] = field(default_factory=list)
+    robot_events: list[RobotEvent] = field(default_factory=list)
+    lost_during_step: int = 0
+    """Robots that were expected to command a step but whose token went away while it was collecting."""
 
 
 class SimServer:
@@ -82,7 +111,10 @@ class SimServer:
 
     def __init__(self, scenario: Scenario, seed: int, transport: Transport, ns: str, settings: SimSettings,
                  writer: RunDirWriter | None = None,
-                 on_step: Callable[[StepRecord], None] | None = None) -> None:
+                 on_step: Callable[[StepRecord], None] | None = None,
+                 alive_sub: LivelinessSubscription | None = None, present: Iterable[int] | None = None) -> None:
+        """``alive_sub``: the robots' liveliness (see the module docstring; None: every robot is taken as up);
+        ``present``: the robots whose token is known to be up when the run starts (default: all)."""
         self.scenario = scenario
         self.world = World(scenario, seed)
         self.transport = transport
@@ -94,24 +126,84 @@ class SimServer:
         self.drops = DropLog("sim")
         self.stats = SimStats()
         self.kills: dict[int, set[int]] = {}
+        self.alive_sub = alive_sub
+        self.present: set[int] = set(range(self.world.n_robots)) if present is None else {int(r) for r in present}
+        self._token_lost: set[int] = set()  # frozen because their token went away (unfrozen when it is back)
 
     def kill_at(self, step: int, rid: int) -> None:
-        """Freeze robot ``rid`` from ``step`` on (its agent is dead; the launcher kills the process)."""
+        """Freeze robot ``rid`` from ``step`` on (its agent is dead; the launcher kills the process).
+
+        With liveliness (``alive_sub``) step ``step`` starts once the robot's token is gone (at most the step
+        deadline later): the kill lands between two steps, the same in every run. A robot killed this way
+        comes back like any other when its token does (a restarted agent)."""
         self.kills.setdefault(step, set()).add(rid)
 
     async def run(self) -> list[StepRecord]:
         sub = await self.transport.subscribe(keyexpr.all_cmds(self.ns))
+        watcher = None if self.alive_sub is None else asyncio.create_task(self._watch(self.alive_sub))
         try:
             for k in range(self.settings.steps):
-                for rid in sorted(self.kills.get(k, ())):
-                    self.world.freeze(rid)
+                await self._apply_kills(k)
+                self._apply_liveliness(k)
                 rec = await self._step(k, sub)
                 self.stats.records.append(rec)
                 if self.on_step is not None:
                     self.on_step(rec)
         finally:
             sub.close()
+            if watcher is not None:
+                watcher.cancel()
         return self.stats.records
+
+    async def _watch(self, sub: LivelinessSubscription) -> None:
+        """Keep ``present`` up to date from the liveliness subscription (until it closes)."""
+        with contextlib.suppress(SubscriptionClosed):
+            while True:
+                ev = await sub.get()
+                rid = keyexpr.parse_rid(ev.key, "alive")
+                if rid is None or not 0 <= rid < self.world.n_robots:
+                    continue
+                if ev.alive:
+                    self.present.add(rid)
+                else:
+                    self.present.discard(rid)
+
+    async def _apply_kills(self, k: int) -> None:
+        """Freeze the robots scheduled to die at step ``k`` (see :meth:`kill_at`)."""
+        due = sorted(r for r in self.kills.get(k, ()) if r not in self.world.frozen)
+        if not due:
+            return
+        if self.alive_sub is not None:
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + self.settings.step_deadline_s
+            while set(due) & self.present and loop.time() < deadline:
+                await asyncio.sleep(0.02)
+            still = sorted(set(due) & self.present)
+            if still:
+                log.warning("step %d: robots %s, due to die, still have a liveliness token after %g s; frozen anyway",
+                            k, still, self.settings.step_deadline_s)
+        for rid in due:
+            self.world.freeze(rid)
+            self.stats.robot_events.append(RobotEvent(k, rid, "died"))
+            if self.alive_sub is not None and rid not in self.present:
+                self._token_lost.add(rid)  # a token that comes back brings it back
+        log.warning("step %d: robots %s killed as scheduled; frozen where they stopped", k, due)
+
+    def _apply_liveliness(self, k: int) -> None:
+        """At the boundary before step ``k``: freeze live robots whose token is gone, unfreeze returned ones."""
+        world = self.world
+        for rid in sorted(self._token_lost & self.present):
+            world.unfreeze(rid)
+            self._token_lost.discard(rid)
+            self.stats.robot_events.append(RobotEvent(k, rid, "rejoined"))
+            log.warning("step %d: robot %d is back (its liveliness token returned); unfrozen", k, rid)
+        frozen = world.frozen
+        for rid in range(world.n_robots):
+            if rid not in self.present and rid not in frozen:
+                world.freeze(rid)
+                self._token_lost.add(rid)
+                self.stats.robot_events.append(RobotEvent(k, rid, "died"))
+                log.warning("step %d: robot %d is gone (no liveliness token); frozen where it stopped", k, rid)
 
     async def _step(self, k: int, sub: Subscription) -> StepRecord:
         loop = asyncio.get_running_loop()
@@ -139,7 +231,9 @@ class SimServer:
         for rid, c in cmds.items():
             u[rid], u_nom[rid] = c.u, c.u_nom
             diags[rid] = dict(c.diag)
-        missing = tuple(sorted(set(alive) - set(cmds)))
+        gone = set(alive) - self.present - set(cmds)  # died during this step: not waited for, not missing
+        self.stats.lost_during_step += len(gone)
+        missing = tuple(sorted(set(alive) - set(cmds) - gone))
         if missing:
             self.stats.missing_commands += len(missing)
             log.warning("step %d: no command from robots %s; applying u = 0", k, list(missing))
@@ -160,9 +254,20 @@ class SimServer:
         edges = tuple(sorted({(min(a, b), max(a, b)) for c in cmds.values() for a, b in c.edges}))
         if self.writer is not None:
             self.writer.write_step(m, extras)
+        # each robot's own estimate and posterior covariance (its command's est_* diagnostics), of the position
+        # the step's measurement was taken at; NaN rows for robots that reported none or an unusable one
+        est, est_cov = np.full((n, 2), np.nan), np.full((n, 2, 2), np.nan)
+        for rid, d in diags.items():
+            e = [d.get(key) for key in ("est_x", "est_y", "est_cxx", "est_cxy", "est_cyy")]
+            if 0 <= rid < n and all(isinstance(v, int | float) and np.isfinite(v) for v in e):
+                ex, ey, cxx, cxy, cyy = (float(v) for v in e)  # type: ignore[arg-type]
+                if cxx >= 0.0 and cyy >= 0.0 and cxx * cyy - cxy * cxy >= 0.0:
+                    est[rid], est_cov[rid] = (ex, ey), ((cxx, cxy), (cxy, cyy))
+        has_est = bool(np.isfinite(est[:, 0]).any())
         telemetry = StepTelemetry(step=k, truth=truth_after, measured=obs.measured,
                                   groups=tuple(int(g) for g in world.group),
                                   edges=edges, targets=obs.targets,
+                                  estimates=est if has_est else None, est_cov=est_cov if has_est else None,
                                   metrics={"safety_margin": _finite(m.safety_margin), "lambda2": _finite(m.lambda2),
                                            "lambda2_min_subgroup": _finite(m.lambda2_min_subgroup),
                                            "perturbation": _finite(m.perturbation),
@@ -183,13 +288,17 @@ class SimServer:
     async def _collect(self, k: int, expected: set[int], sub: Subscription, deadline: float) -> dict[int, Command]:
         loop = asyncio.get_running_loop()
         got: dict[int, Command] = {}
-        while not expected <= set(got):
+        watching = self.alive_sub is not None
+        while not (expected & self.present if watching else expected) <= set(got):
             timeout = deadline - loop.time()
             if timeout <= 0:
                 break
-            try:
-                sample = await asyncio.wait_for(sub.get(), timeout)
+            try:  # with liveliness: wake up now and then to stop waiting for a robot that died meanwhile
+                sample = await asyncio.wait_for(sub.get(), min(timeout, _LIVELINESS_POLL_S) if watching
+                                                else timeout)
             except TimeoutError:
+                if watching:
+                    continue
                 break
             rid = keyexpr.parse_rid(sample.key, "cmd")
             if rid is None:  # a key that names no robot: never someone's command

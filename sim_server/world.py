@@ -6,6 +6,7 @@ calling it twice returns the same object), together with the covariance every ro
 task targets c_i(k). ``radio_links()`` is the radio model at step k, also drawn once per step.
 ``advance(u)`` integrates x <- x + dt (u + w), w ~ N(0, actuation_cov), and moves to step k + 1.
 A frozen (dead) robot stays where it stopped and ignores its command; it is still a body in the world.
+``unfreeze`` brings it back (its agent rejoined): it moves again from where it stopped.
 
 Every random draw comes from ``NoiseStreams(seed)``; a world is bit-for-bit deterministic for a seed and
 the sequence of commands, whatever else is switched on.
@@ -113,6 +114,12 @@ class World:
         if not 0 <= rid < self.n_robots:
             raise ValueError(f"robot id {rid} is not in 0..{self.n_robots - 1}")
         self._frozen.add(int(rid))
+
+    def unfreeze(self, rid: int) -> None:
+        """Let robot ``rid`` move again from where it stopped (its agent rejoined); a live robot is unchanged."""
+        if not 0 <= rid < self.n_robots:
+            raise ValueError(f"robot id {rid} is not in 0..{self.n_robots - 1}")
+        self._frozen.discard(int(rid))
 
     def advance(self, u: NDArray[np.float64]) -> None:
         """x <- x + dt (u + w) for every live robot, then k <- k + 1. u: (N, 2) commands in m/s."""

@@ -38,11 +38,19 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
+    p.add_argument("--kill", action="append", default=[], metavar="ID@STEP",
+                   help="robot ID dies just before step STEP, repeatable (zenoh: SIGKILL of the agent process "
+                   "holding it, with every robot that process holds; memory: its core stops); the sim freezes it "
+                   "where it stopped and the others go on without it")
     p.add_argument("--round-timeout-ms", type=float, default=None,
                    help="per-round deadline after which an agent proceeds with what arrived (default 2000 in "
                    "memory, 30000 over Zenoh in lockstep so a slow machine never changes the result, a quarter "
                    "of the period with --realtime)")
     p.add_argument("--figures", action="store_true", help="render Fig. 2 snapshots and Fig. 3 plots into figures/")
+    p.add_argument("--dashboard", action="store_true",
+                   help="serve the live dashboard (`swarm dashboard RUN_DIR`) for the length of the run; zenoh only")
+    p.add_argument("--dashboard-port", type=int, default=8050, metavar="PORT",
+                   help="web port of --dashboard on 127.0.0.1 (default 8050; 0: any free port)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     _add_pacing_args(p)
     p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
@@ -59,6 +67,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    "tcp/0.0.0.0:7447 (default: a free port on 127.0.0.1)")
     z.add_argument("--wait-agents-s", type=float, default=180.0,
                    help="how long the sim waits for every robot's liveliness token (default 180)")
+    z.add_argument("--pause", action="append", default=[], metavar="ID@START-END",
+                   help="SIGSTOP the agent process holding robot ID (and every robot it holds) when the sim "
+                   "reaches step START, SIGCONT at step END, repeatable: a hung process; --step-deadline-s "
+                   "bounds each step it misses")
+    z.add_argument("--lease-ms", type=int, default=10000,
+                   help="Zenoh lease of every process of the run: a hung process is declared gone (its robots "
+                   "frozen) after this many ms (default 10000)")
 
 
 def _add_pacing_args(p: argparse.ArgumentParser) -> None:
@@ -155,13 +170,23 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="overlay several runs' Fig. 3 curves and print a comparison table")
     rep.add_argument("runs", nargs="+", type=Path, help="run directories")
     rep.add_argument("--out", type=Path, default=None, help="where to write fig3 and report.md")
-    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime")
-    bench.add_argument("what", choices=("core", "admm", "tree", "runtime", "safety"), help="which benchmark")
-    bench.add_argument("--seeds", type=int, default=10, help="safety: seeds per configuration (default 10)")
+    rep.add_argument("--snapshot-steps", default=None, metavar="K,K,...",
+                     help="also render each run's Fig. 2 snapshot at these steps (from its recording.mcap), "
+                     "e.g. 0,100,249")
+    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime, safety, reliability")
+    bench.add_argument("what", choices=("core", "admm", "tree", "runtime", "safety", "reliability"),
+                       help="which benchmark")
+    bench.add_argument("--seeds", type=int, default=None,
+                       help="safety, reliability: seeds per configuration (default 10, 3)")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     bench.add_argument("--workers", type=int, default=1, metavar="W",
                        help="safety: configurations run in W parallel processes; complete run directories under "
                             "runs/bench-safety are reused (default 1)")
+    bench.add_argument("--steps", type=int, default=250, help="reliability: steps per run (default 250)")
+    bench.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
+    bench.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
+    bench.add_argument("--out", type=Path, default=Path("runs/bench-reliability"),
+                       help="reliability: where the run directories go")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
                           description="dec-lct with one agent process per robot over Zenoh on loopback (or "
                           "--transport memory), then every other method in memory, then the comparison table.")
@@ -212,8 +237,8 @@ def _user_errors() -> tuple[type[Exception], ...]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from swarm_agents.runtime.launcher import LaunchError, LaunchOptions, run_zenoh
-    from swarm_agents.runtime.run import RunOptions, run_memory
+    from swarm_agents.runtime.launcher import LaunchError, LaunchOptions, parse_kill, parse_pause, run_zenoh
+    from swarm_agents.runtime.run import RunError, RunOptions, run_memory
 
     try:
         round_timeout_ms = args.round_timeout_ms
@@ -221,20 +246,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
             round_timeout_ms = 2000.0 if args.transport == "memory" else 30000.0
             if args.realtime is not None and args.realtime > 0:
                 round_timeout_ms = 250.0 / args.realtime
+        kills = tuple(parse_kill(k) for k in args.kill)
+        pauses = tuple(parse_pause(x) for x in args.pause)
+        if pauses and args.transport == "memory":
+            raise RunError("--pause: needs --transport zenoh (it stops an agent process)")
+        if args.dashboard and args.transport == "memory":
+            raise RunError("--dashboard: needs --transport zenoh (the in-memory bus is not reachable from the "
+                           "dashboard); or run it, then `swarm replay RUN_DIR` and `swarm dashboard RUN_DIR`")
         opts = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                           seed=args.seed, out=args.out, transport=args.transport, estimator=args.estimator,
                           cov_scale=args.cov_scale, sigma=args.sigma, drop=args.drop, delay_ms=args.delay_ms,
                           jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
                           progress=not args.quiet, round_timeout_ms=round_timeout_ms,
                           control_overrides=_control(args.control), realtime_hz=args.realtime,
-                          step_deadline_s=args.step_deadline_s)
+                          step_deadline_s=args.step_deadline_s, kills=kills)
         if args.transport == "memory":
             summary = run_memory(opts)
         else:
             launch = LaunchOptions(topology=args.topology, agents_per_process=args.agents_per_process,
                                    namespace=args.namespace, listen=tuple(args.listen),
-                                   wait_agents_s=args.wait_agents_s)
-            summary = run_zenoh(opts, launch)
+                                   wait_agents_s=args.wait_agents_s, lease_ms=args.lease_ms, pauses=pauses)
+            if args.dashboard:
+                from swarm_agents.dashboard.child import DashboardChildError, with_dashboard
+
+                try:
+                    summary = with_dashboard(lambda o: run_zenoh(o, launch), opts, args.dashboard_port,
+                                             wait_s=args.wait_agents_s + 120.0)
+                except DashboardChildError as exc:
+                    raise RunError(str(exc)) from None
+            else:
+                summary = run_zenoh(opts, launch)
     except _user_errors() as exc:
         print(f"swarm run: error: {exc}", file=sys.stderr)
         return 2
@@ -335,7 +376,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from sim_server.report import ReportError, report
 
     try:
-        print(report(args.runs, args.out))
+        print(report(args.runs, args.out, snapshot_steps=args.snapshot_steps))
     except ReportError as exc:
         print(f"swarm report: error: {exc}", file=sys.stderr)
         return 2
@@ -357,7 +398,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if args.workers < 1:
             print(f"swarm bench: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
             return 2
-        print(bench_safety(seeds=2 if args.quick else args.seeds, workers=args.workers))
+        print(bench_safety(seeds=2 if args.quick else (args.seeds or 10), workers=args.workers))
+    elif args.what == "reliability":
+        from swarm_agents.runtime import bench_reliability as rel
+
+        return rel.main(["--seeds", str(args.seeds or 3), "--steps", str(args.steps), "--plans", args.plans,
+                         "--out", str(args.out), *(["--robots", str(args.robots)] if args.robots else [])])
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 

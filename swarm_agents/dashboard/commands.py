@@ -47,6 +47,9 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     dash.add_argument("--foxglove", action="store_true",
                       help="also serve the telemetry to the Foxglove app over WebSocket (needs foxglove-sdk)")
     dash.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
+    dash.add_argument("--wait-run-s", type=float, default=None, metavar="S",
+                      help="RUN_DIR is a run that is starting: wait up to S seconds for its run.json (written when "
+                      "the swarm is up) instead of failing at once (what `swarm run --dashboard` uses)")
 
     rep = sub.add_parser(
         "replay", help="republish a recorded run's telemetry over Zenoh (for the dashboard and Foxglove)",
@@ -137,13 +140,7 @@ def _namespace(ns: str) -> str:
 
 
 def _dashboard(args: argparse.Namespace) -> Coroutine[Any, Any, int]:
-    from transport.zenoh_transport import ZenohSettings
-
-    from .replay_cli import DEFAULT_ENDPOINT
-    from .scene import RunDirError, SceneInfo, load_run_info, scene_from_scenario, scene_of_run
-    from .service import DashboardOptions, run_dashboard
-    from .state import StateLimits
-    from .web import WebSettings
+    from .service import run_dashboard
 
     if args.run_dir is None and args.namespace is None:
         raise UsageError("pass a run directory (RUN_DIR) or --namespace NS with --connect ENDPOINT")
@@ -151,6 +148,43 @@ def _dashboard(args: argparse.Namespace) -> Coroutine[Any, Any, int]:
         raise UsageError("--port and --foxglove-port: must be 0..65535")
     if not (math.isfinite(args.idle_s) and args.idle_s > 0):
         raise UsageError(f"--idle-s: must be a positive number of seconds, got {args.idle_s}")
+    wait_s = args.wait_run_s
+    if wait_s is not None and not (wait_s > 0 and args.run_dir is not None):
+        raise UsageError(f"--wait-run-s: needs RUN_DIR and a positive number of seconds, got {wait_s}")
+    _endpoints(args.connect, "--connect")
+    _endpoints(args.listen, "--listen")
+    if wait_s is not None and args.run_dir.is_dir() and not (args.run_dir / "run.json").is_file():
+        async def wait_then_go() -> int:
+            run_json = args.run_dir / "run.json"
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + wait_s
+            while not run_json.is_file():
+                if loop.time() > deadline:
+                    raise UsageError(f"{run_json}: not written within --wait-run-s {wait_s:g}; did the run start?")
+                await asyncio.sleep(0.1)
+            await run_dashboard(_dashboard_options(args))
+            return 0
+
+        return wait_then_go()
+    options = _dashboard_options(args)
+
+    async def go() -> int:
+        await run_dashboard(options)
+        return 0
+
+    return go()
+
+
+def _dashboard_options(args: argparse.Namespace) -> Any:
+    """The validated ``DashboardOptions`` of ``swarm dashboard`` (``UsageError`` for bad input)."""
+    from transport.zenoh_transport import ZenohSettings
+
+    from .replay_cli import DEFAULT_ENDPOINT
+    from .scene import RunDirError, SceneInfo, load_run_info, scene_from_scenario, scene_of_run
+    from .service import DashboardOptions
+    from .state import StateLimits
+    from .web import WebSettings
+
     connect = _endpoints(args.connect, "--connect")
     listen = _endpoints(args.listen, "--listen") or ("tcp/127.0.0.1:0",)
     if args.run_dir is not None:
@@ -169,16 +203,10 @@ def _dashboard(args: argparse.Namespace) -> Coroutine[Any, Any, int]:
         if not connect:
             raise UsageError("--namespace without RUN_DIR needs --connect ENDPOINT (the router or sim to join)")
     scene = replace(scene, namespace=ns)
-    options = DashboardOptions(
+    return DashboardOptions(
         namespace=ns, scene=scene, zenoh=ZenohSettings(mode="peer", listen=listen, connect=connect),
         web=WebSettings(host=args.host, port=args.port), limits=StateLimits(idle_s=args.idle_s),
         foxglove_port=args.foxglove_port if args.foxglove else None)
-
-    async def go() -> int:
-        await run_dashboard(options)
-        return 0
-
-    return go()
 
 
 def _replay(args: argparse.Namespace) -> Coroutine[Any, Any, int]:

@@ -3,9 +3,10 @@
 Topics (frame ``world``, z = 0):
 
 - ``/scene`` (``foxglove.SceneUpdate``): entities ``robots`` (true positions, spheres in subgroup colours),
-  ``measured`` (the noisy measurements, smaller and translucent), ``uncertainty`` (flat cylinders: the
-  confidence ellipse of the sensor covariance around each measurement), ``targets``, ``obstacles`` (grey
-  cylinders) and ``tree`` (the enforced edges, a line list);
+  ``measured`` (the noisy measurements, smaller and translucent), ``estimates`` (each robot's own estimate,
+  when the telemetry carries them), ``uncertainty`` (flat cylinders: the ``scene.confidence`` ellipse of each
+  robot's posterior covariance around its estimate, or, without estimates, of the sensor covariance around
+  each measurement), ``targets``, ``obstacles`` (grey cylinders) and ``tree`` (the enforced edges, a line list);
 - ``/metrics`` (JSON): the history row of the step (``state.ROW_KEYS``), the run status and the count of
   telemetry the dashboard dropped as malformed.
 
@@ -22,7 +23,7 @@ from typing import TYPE_CHECKING, Any, Final
 
 from transport.messages import StepTelemetry
 
-from .scene import SceneInfo, ellipse_axes
+from .scene import SceneInfo, ellipse_axes, ellipse_axes_array
 
 if TYPE_CHECKING:
     import foxglove
@@ -118,13 +119,24 @@ class FoxgloveBridge:
         targets = [m.SpherePrimitive(pose=pose(x, y), size=m.Vector3(x=0.5 * d, y=0.5 * d, z=0.5 * d),
                                      color=color(g, 0.3))
                    for (x, y), g in zip(msg.targets.tolist(), groups, strict=True)]
-        ellipses = []
-        if scene.sensor_cov is not None:
-            a, b, theta = ellipse_axes(scene.sensor_cov, scene.confidence)
+        def ellipse(x: float, y: float, a: float, b: float, theta: float, g: int) -> Any:
             q = m.Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
-            ellipses = [m.CylinderPrimitive(pose=pose(x, y, q), size=m.Vector3(x=2 * a, y=2 * b, z=0.002),
-                                            bottom_scale=1.0, top_scale=1.0, color=color(g, 0.15))
-                        for (x, y), g in zip(msg.measured.tolist(), groups, strict=True)]
+            return m.CylinderPrimitive(pose=pose(x, y, q), size=m.Vector3(x=2 * a, y=2 * b, z=0.002),
+                                       bottom_scale=1.0, top_scale=1.0, color=color(g, 0.15))
+
+        ellipses = []
+        estimates = []
+        if msg.estimates is not None and msg.est_cov is not None:  # each robot's own posterior
+            axes = ellipse_axes_array(msg.est_cov, scene.confidence).tolist()
+            for (x, y), (a, b, theta), g in zip(msg.estimates.tolist(), axes, groups, strict=True):
+                if math.isfinite(x) and math.isfinite(a):
+                    ellipses.append(ellipse(x, y, a, b, theta, g))
+                    estimates.append(m.SpherePrimitive(pose=pose(x, y), size=m.Vector3(x=0.6 * d, y=0.6 * d,
+                                                                                       z=0.6 * d),
+                                                       color=color(g, 0.8)))
+        elif scene.sensor_cov is not None:  # the sensor covariance around each measurement
+            a, b, theta = ellipse_axes(scene.sensor_cov, scene.confidence)
+            ellipses = [ellipse(x, y, a, b, theta, g) for (x, y), g in zip(msg.measured.tolist(), groups, strict=True)]
         r = scene.obstacle_radius_m or 0.2
         obstacles = [m.CylinderPrimitive(pose=pose(x, y), size=m.Vector3(x=2 * r, y=2 * r, z=0.05), bottom_scale=1.0,
                                          top_scale=1.0, color=m.Color(r=0.45, g=0.47, b=0.5, a=0.6))
@@ -135,6 +147,7 @@ class FoxgloveBridge:
                                 points=points, color=m.Color(r=0.15, g=0.17, b=0.2, a=0.9))] if points else []
         return m.SceneUpdate(entities=[
             entity("robots", spheres=robots), entity("measured", spheres=measured),
+            entity("estimates", spheres=estimates),
             entity("uncertainty", cylinders=ellipses), entity("targets", spheres=targets),
             entity("obstacles", cylinders=obstacles), entity("tree", lines=tree)])
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunDirError", "RunInfo", "SceneInfo", "ellipse_axes", "load_run_info", "read_recording_meta",
-           "scene_from_scenario", "scene_of_run"]
+__all__ = ["RunDirError", "RunInfo", "SceneInfo", "ellipse_axes", "ellipse_axes_array", "load_run_info",
+           "read_recording_meta", "scene_from_scenario", "scene_of_run"]
 
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 
@@ -54,7 +54,8 @@ class SceneInfo:
     """Fixed facts about the arena and the run, all optional (None / empty when unknown).
 
     ``sensor_cov``: the (2, 2) covariance of a measurement in m^2; ``confidence``: the probability mass the
-    drawn uncertainty ellipses hold (the chance-constraint level ``sigma_s``, default 0.9).
+    drawn uncertainty ellipses hold (the chance-constraint level ``sigma_s``, default 0.9); ``estimator``: the
+    scenario's estimator (``raw``: the estimate is the measurement; ``kalman``: a filtered posterior).
     """
 
     namespace: str | None = None
@@ -71,6 +72,7 @@ class SceneInfo:
     steps: int | None = None
     sensor_cov: Matrix2 | None = None
     confidence: float = 0.9
+    estimator: str | None = None
     sources: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
@@ -81,8 +83,14 @@ class SceneInfo:
             "obstacles": [list(o) for o in self.obstacles], "obstacle_radius_m": self.obstacle_radius_m,
             "robot_diameter_m": self.robot_diameter_m, "range_m": self.range_m, "dt_s": self.dt_s,
             "steps": self.steps, "sensor_cov": None if self.sensor_cov is None else [list(r) for r in self.sensor_cov],
-            "confidence": self.confidence, "sources": list(self.sources),
+            "confidence": self.confidence, "estimator": self.estimator, "sources": list(self.sources),
+            "sensor_ellipse": None if self.sensor_cov is None else _rounded(ellipse_axes(self.sensor_cov,
+                                                                                         self.confidence)),
         }
+
+
+def _rounded(axes: Sequence[float]) -> list[float]:
+    return [float(f"{v:.6g}") for v in axes]
 
 
 # ---------------------------------------------------------------------------------------------- parsing
@@ -210,6 +218,7 @@ def scene_from_scenario(scene: SceneInfo, name_or_path: str) -> SceneInfo:
     cov = s.noise.sensor_matrix
     sigma = s.control.get("sigma_s")
     confidence = float(sigma) if isinstance(sigma, int | float) and 0 < float(sigma) < 1 else scene.confidence
+    estimator = s.control.get("estimator")
     return replace(
         scene,
         scenario=scene.scenario or s.name,
@@ -223,6 +232,7 @@ def scene_from_scenario(scene: SceneInfo, name_or_path: str) -> SceneInfo:
         steps=scene.steps or s.world.steps,
         sensor_cov=scene.sensor_cov or ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1]))),
         confidence=confidence,
+        estimator=scene.estimator or (estimator if isinstance(estimator, str) and estimator else None),
         sources=(*scene.sources, "scenario"),
     )
 
@@ -265,3 +275,19 @@ def ellipse_axes(cov: Matrix2, confidence: float) -> tuple[float, float, float]:
     root = math.hypot(diff, b)
     major, minor = max(mean + root, 0.0), max(mean - root, 0.0)
     return k * math.sqrt(major), k * math.sqrt(minor), 0.5 * math.atan2(2.0 * b, a - d)
+
+
+def ellipse_axes_array(cov: Any, confidence: float) -> Any:
+    """``ellipse_axes`` of many covariances at once: ``cov`` (N, 2, 2) -> (N, 3) rows (major, minor, angle);
+    NaN rows where ``cov`` has NaN (a robot without an estimate)."""
+    import numpy as np
+
+    c = np.asarray(cov, dtype=np.float64).reshape(-1, 2, 2)
+    a, b, d = c[:, 0, 0], 0.5 * (c[:, 0, 1] + c[:, 1, 0]), c[:, 1, 1]
+    k = math.sqrt(-2.0 * math.log(1.0 - confidence))
+    mean, root = (a + d) / 2.0, np.hypot((a - d) / 2.0, b)
+    out = np.empty((c.shape[0], 3))
+    out[:, 0] = k * np.sqrt(np.maximum(mean + root, 0.0))
+    out[:, 1] = k * np.sqrt(np.maximum(mean - root, 0.0))
+    out[:, 2] = 0.5 * np.arctan2(2.0 * b, a - d)
+    return out

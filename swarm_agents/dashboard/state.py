@@ -7,6 +7,10 @@ Theory of operation. ``DashboardState`` is fed every sample the dashboard's subs
 tree rounds, dropped messages, when the sim's metrics lack them). Anything that fails ``codec.decode`` is
 counted per reason in a ``DropLog`` and dropped; nothing a peer sends can raise out of ``on_sample``.
 
+A frame carries the robots' own estimates when the telemetry has them (``estimates``: [x, y] or null per robot)
+and, for each, the semi-axes and angle of the ``scene.confidence`` ellipse of its posterior covariance
+(``est_ellipses``: [major m, minor m, angle rad] or null), computed here so the page only draws.
+
 A *restart* of the run is a frame whose step is lower than the latest one (a new run or a replay starting
 over at step 0) or whose robot count differs: the history and trails are cleared and ``epoch`` increases, so a
 page knows to throw away what it drew. Every accepted frame increases ``seq``; a page that saw ``seq = s`` of
@@ -37,7 +41,7 @@ from transport import codec, keyexpr
 from transport.droplog import DropLog
 from transport.messages import AgentTelemetry, StepTelemetry
 
-from .scene import SceneInfo
+from .scene import SceneInfo, ellipse_axes_array
 
 __all__ = ["FINISHED_WORDS", "ROW_KEYS", "STATUSES", "DashboardState", "StateLimits"]
 
@@ -160,7 +164,14 @@ class DashboardState:
             "seq": self.seq, "step": msg.step, "n": n, "truth": truth, "measured": _rows(msg.measured),
             "targets": _rows(msg.targets), "groups": list(msg.groups), "edges": [list(e) for e in msg.edges],
             "metrics": {k: _num(v) for k, v in msg.metrics.items()}, "status": msg.status,
+            "estimates": None, "est_ellipses": None,
         }
+        if msg.estimates is not None and msg.est_cov is not None:
+            axes = ellipse_axes_array(msg.est_cov, self.scene.confidence)
+            self._frame["estimates"] = [None if math.isnan(x) else [round(x, 5), round(y, 5)]
+                                        for x, y in msg.estimates.tolist()]
+            self._frame["est_ellipses"] = [None if math.isnan(a) else [_num(a), _num(b), round(t, 5)]
+                                           for a, b, t in axes.tolist()]
         self._frame_status = msg.status.strip().lower()
         self._n = n
         row = self._row(msg)

@@ -6,7 +6,11 @@ robots that are within radio range of the sender at that step (the sim publishes
 the filter is off and whatever arrives came over the radio). A message no local robot can use (its sender is
 out of range of all of them, or its step is over) is discarded from its key and step alone, before the full
 decode, and the observations and links of other processes' robots are not decoded at all. A message of a
-step whose links a robot has not received yet is held until they arrive. Invalid input is counted per
+step whose links a robot has not received yet is held until they arrive. An observation or links of a step
+beyond the robot's window (``_STEP_WINDOW`` ahead) is dropped as ``stale_step`` (a spoofed future step must
+not hijack a robot), except to rejoin: a robot that has accepted no observation or links for
+``resync_after_s`` (it was cut off: a partition, a paused process) jumps to the step the sim is at now, and
+that step's other message is accepted too. Nothing ever rewinds a robot's step. Invalid input is counted per
 reason and dropped, never passed on. Deadlines requested by a core (``WakeAt``) are served from the loop
 clock. A robot whose liveliness token has been gone for ``peer_lost_grace_s`` is reported to every local
 core as :class:`PeerLost`. When a core completes a round it is stepped again at once with no new input, so
@@ -16,11 +20,16 @@ Timing diagnostics (shell-side, never in the core): per robot and step the wall 
 (``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the CPU time spent inside
 the core (``t_compute_s``, thread CPU time: preemption by other processes does not count) and the rest,
 waiting for messages or for a CPU (``t_wait_s``); plus cumulative counters
-``host_published`` (messages this robot published) and, on the host's lowest robot id, ``host_bad_dropped``,
-``host_fault_dropped``, the process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``) and where its loop
+``host_published`` (messages this robot published) and, on the host's lowest live robot id, ``host_bad_dropped``
+and its split per reason ``host_drop_<reason>`` (one key per reason seen so far), ``host_fault_dropped``, the
+process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``) and where its loop
 spent its time (``host_busy_s`` wall; thread CPU ``host_decode_cpu_s``, ``host_encode_cpu_s``,
 ``host_publish_cpu_s``, ``host_core_cpu_s``), all cumulative.
 They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
+
+:meth:`AgentHost.kill` stops one local robot as if its process died (the in-memory runtime's ``--kill``): its
+core is never stepped again, whatever was pending for it is discarded and its liveliness token is withdrawn,
+so the other robots get ``PeerLost`` after the grace period.
 """
 
 from __future__ import annotations
@@ -49,6 +58,8 @@ _KINDS = ("obs", "links", "beacon", "tree", "admm")
 _STEP_WINDOW = 2  # accept messages up to this many steps ahead of a robot's current step
 _CLOCK_SLACK_NS = 1_000  # deadlines within 1 us of now count as reached (float clock rounding)
 _CLOCK_SLACK_S = 2e-6
+DROP_DIAG_PREFIX = "host_drop_"
+"""Diagnostic key prefix of the per-reason drop counters (``host_drop_not_msgpack``, ...)."""
 
 
 @dataclass
@@ -59,6 +70,7 @@ class HostStats:
     busy_s: float = 0.0
     published_by: Counter[int] = field(default_factory=Counter)
     peers_lost: int = 0
+    resyncs: int = 0
     decode_cpu_s: float = 0.0
     encode_cpu_s: float = 0.0
     publish_cpu_s: float = 0.0
@@ -89,13 +101,17 @@ class AgentHost:
     """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``."""
 
     def __init__(self, cores: Sequence[core.AgentCore], transport: Transport, ns: str,
-                 radio_filter: bool = True, watch_liveliness: bool = True, peer_lost_grace_s: float = 1.0) -> None:
+                 radio_filter: bool = True, watch_liveliness: bool = True, peer_lost_grace_s: float = 1.0,
+                 resync_after_s: float = 2.0) -> None:
         self.cores = {c.rid: c for c in cores}
         self.transport = transport
         self.ns = ns
         self.radio_filter = radio_filter
         self.watch_liveliness = watch_liveliness
         self.peer_lost_grace_s = peer_lost_grace_s
+        self.resync_after_s = resync_after_s
+        self._last_input_s: dict[int, float] = {}
+        self._resync: dict[int, int] = {}
         self._clocks: dict[int, _StepClock] = {r: _StepClock() for r in self.cores}
         self._lead = min(self.cores)
         self.drops = DropLog(f"agents{sorted(self.cores)[:3]}")
@@ -108,7 +124,8 @@ class AgentHost:
         self._alive_sub: LivelinessSubscription | None = None
         self._pumps: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
-        self._tokens: list[object] = []
+        self._tokens: dict[int, object] = {}
+        self.killed: list[int] = []
         self._pending: list[tuple[int, core.Event]] = []
 
     async def start(self) -> None:
@@ -132,7 +149,7 @@ class AgentHost:
                             keyexpr.cmd(self.ns, rid)):
                     await declare(key, QoS.PROTOCOL)
         for rid in self.cores:
-            self._tokens.append(await self.transport.declare_token(keyexpr.alive(self.ns, rid)))
+            self._tokens[rid] = await self.transport.declare_token(keyexpr.alive(self.ns, rid))
 
     async def _pump(self, kind: str, sub: Subscription) -> None:
         with contextlib.suppress(Exception):
@@ -176,10 +193,28 @@ class AgentHost:
             s.close()
         if self._alive_sub is not None:
             self._alive_sub.close()
-        for tok in self._tokens:
-            undeclare = getattr(tok, "undeclare", None)
-            if callable(undeclare):
-                undeclare()
+        for tok in self._tokens.values():
+            _undeclare(tok)
+        self._tokens.clear()
+
+    def kill(self, rid: int) -> None:
+        """Stop local robot ``rid`` as if its process died (see the module docstring); idempotent."""
+        if rid not in self.cores:
+            return
+        del self.cores[rid]
+        self.killed.append(rid)
+        self._clocks.pop(rid, None)
+        self._deadline.pop(rid, None)
+        self._links.pop(rid, None)
+        for k in [k for k in self._held if k[0] == rid]:
+            del self._held[k]
+        self._pending = [(r, ev) for r, ev in self._pending if r != rid]
+        if self.cores:
+            self._lead = min(self.cores)
+        tok = self._tokens.pop(rid, None)
+        if tok is not None:
+            _undeclare(tok)
+        log.warning("robot %d killed (its core stops; its liveliness token is withdrawn)", rid)
 
     def _now_ns(self) -> int:
         return int(asyncio.get_running_loop().time() * 1e9)
@@ -206,7 +241,7 @@ class AgentHost:
                     if k2:
                         self._on_sample(k2, s2, now)
             for rid, dl in list(self._deadline.items()):
-                if dl <= self._now_ns() + _CLOCK_SLACK_NS:
+                if rid in self._deadline and dl <= self._now_ns() + _CLOCK_SLACK_NS:
                     del self._deadline[rid]
                     await self._feed(rid, core.Tick(max(dl, self._now_ns())))
             await self._flush()
@@ -244,9 +279,11 @@ class AgentHost:
             if rid in self.cores:
                 state = self.cores[rid].s
                 cur = state.step if state is not None else None
-                if cur is not None and not cur <= msg.step <= cur + _STEP_WINDOW:
+                if cur is not None and not cur <= msg.step <= cur + _STEP_WINDOW and not self._rejoin(rid, cur,
+                                                                                                     msg.step):
                     self.drops.drop(sample.key, "stale_step", f"step {msg.step}, robot at {cur}")
                     return  # an old or far-future observation never rewinds or hijacks a robot's step
+                self._last_input_s[rid] = asyncio.get_running_loop().time()
                 known = self._links.get(rid)
                 if isinstance(msg, wire.Links) and known is not None and msg.step <= known[0] and \
                         frozenset(msg.neighbors) != known[1]:
@@ -289,6 +326,22 @@ class AgentHost:
             if not self.radio_filter or rid in known[1]:
                 self._pending.append((r, ev))
 
+    def _rejoin(self, rid: int, cur: int, step: int) -> bool:
+        """May robot ``rid`` (at step ``cur``) jump to ``step``, beyond its window? Only forward, and only if it
+        has been cut off for ``resync_after_s`` (or already jumps to exactly that step)."""
+        if step <= cur:
+            return False
+        if self._resync.get(rid) == step:
+            return True
+        now = asyncio.get_running_loop().time()
+        if now - self._last_input_s.get(rid, now) < self.resync_after_s:
+            return False
+        self._resync[rid] = step
+        self.stats.resyncs += 1
+        log.warning("robot %d rejoins at step %d (it was at step %d and heard nothing for %.1f s)", rid, step,
+                    cur, now - self._last_input_s.get(rid, now))
+        return True
+
     def _wanted(self, sender: int, step: int) -> bool:
         """Would any local robot take (or hold) a ``step`` message of ``sender``? Mirrors the routing above."""
         for r in self.cores:
@@ -310,7 +363,8 @@ class AgentHost:
                 batches[rid].append(ev)
             now = self._now_ns()
             for rid in sorted(batches):
-                await self._execute(rid, self._handle(rid, batches[rid], now))
+                if rid in self.cores:  # not killed meanwhile
+                    await self._execute(rid, self._handle(rid, batches[rid], now))
 
     async def _feed(self, rid: int, ev: core.Event) -> None:
         await self._execute(rid, self._handle(rid, [ev], self._now_ns()))
@@ -341,6 +395,8 @@ class AgentHost:
     # ----------------------------------------------------------------------------------- sending
     async def _execute(self, rid: int, effects: list[core.Effect]) -> None:
         for eff in effects:
+            if rid not in self.cores:
+                return  # killed while its effects were going out
             if isinstance(eff, core.WakeAt):
                 self._deadline[rid] = eff.now_ns
             elif isinstance(eff, core.CommandOut):
@@ -377,12 +433,19 @@ class AgentHost:
         diag = {**eff.diag, **clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
         if rid == self._lead:
             diag["host_bad_dropped"] = float(self.drops.total)
+            diag.update({DROP_DIAG_PREFIX + reason: float(n) for reason, n in self.drops.counts().items()})
             diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
                         host_encode_cpu_s=self.stats.encode_cpu_s, host_publish_cpu_s=self.stats.publish_cpu_s,
                         host_core_cpu_s=self.stats.core_cpu_s)
         return dataclasses.replace(eff, diag=diag)
+
+
+def _undeclare(tok: object) -> None:
+    undeclare = getattr(tok, "undeclare", None)
+    if callable(undeclare):
+        undeclare()
 
 
 def _memory_mb() -> dict[str, float]:

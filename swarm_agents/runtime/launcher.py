@@ -15,6 +15,18 @@ instead. The sim process waits for every robot's liveliness token, writes ``run.
 stderr (inherited), records ``metrics.csv`` / ``recording.mcap`` per step, tells the agents to stop, and
 writes ``summary.json``; the launcher returns that summary. Children's output goes to ``<out>/logs/``.
 
+Process faults (``--kill ID@STEP``, ``--pause ID@START-END``; ARCHITECTURE.md 5): the launcher follows the
+sim's progress by counting the rows of ``<out>/metrics.csv`` (the sim appends and flushes one per finished
+step; polled every 0.1 s once ``run.json`` says the swarm is up). When the sim reaches step STEP (STEP rows
+recorded) it sends SIGKILL to the process group of the agent process holding robot ID; the sim, told the
+schedule (``scheduled_deaths`` in ``--run-info``), starts step STEP only once that robot's liveliness token is
+gone, so a kill lands between two steps in every run. A pause is SIGSTOP at START and SIGCONT at END (and in
+any case before shutdown), unannounced: the sim finds out as it would about a hung process. With
+``--agents-per-process P > 1`` the signal takes the whole process, every robot it holds: the launcher prints
+which. A killed process is not a failure of the run. ``summary.json`` gets ``process_faults`` (what was
+signalled, when, which robots) next to the sim's ``robot_events`` (which robots it froze and unfroze, and from
+which step).
+
 Shutdown: on completion the agents exit on the sim's stop message and the router is terminated; on an
 error, Ctrl-C or SIGTERM every child's process group gets SIGTERM, then SIGKILL after a grace period, and is
 reaped in a ``finally``. Children also get SIGTERM from the kernel if the launcher itself dies
@@ -33,7 +45,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Literal
@@ -75,8 +87,12 @@ class LaunchOptions:
     lease_ms: int = 10000
     grace_s: float = 5.0
     python: str = sys.executable
+    pauses: tuple[tuple[int, int, int], ...] = ()
+    """(robot id, start step, end step): SIGSTOP the robot's agent process at start, SIGCONT at end."""
 
     def __post_init__(self) -> None:
+        if self.lease_ms < 1:
+            raise RunError(f"--lease-ms: must be >= 1, got {self.lease_ms}")
         if self.topology not in ("router", "peer"):
             raise RunError(f"--topology: must be router or peer, got {self.topology!r}")
         if self.agents_per_process is not None and self.agents_per_process < 1:
@@ -92,6 +108,161 @@ class LaunchOptions:
             ZenohSettings(listen=self.listen)
         except ValueError as exc:
             raise RunError(f"--listen: {exc}") from None
+
+
+def parse_kill(text: str) -> tuple[int, int]:
+    """``"5@20"`` -> (robot 5, step 20); ``RunError`` (one line) otherwise."""
+    rid, sep, step = text.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        out = (int(rid), int(step))
+    except ValueError:
+        raise RunError(f"--kill: expected ID@STEP like 5@20, got {text!r}") from None
+    if out[0] < 0 or out[1] < 0:
+        raise RunError(f"--kill {text}: the robot id and the step must be >= 0")
+    return out
+
+
+def parse_pause(text: str) -> tuple[int, int, int]:
+    """``"3@10-20"`` -> (robot 3, from step 10, to step 20); ``RunError`` (one line) otherwise."""
+    rid, sep, window = text.partition("@")
+    start, dash, end = window.partition("-")
+    try:
+        if not sep or not dash:
+            raise ValueError
+        out = (int(rid), int(start), int(end))
+    except ValueError:
+        raise RunError(f"--pause: expected ID@START-END like 3@10-20, got {text!r}") from None
+    if min(out) < 0 or out[2] <= out[1]:
+        raise RunError(f"--pause {text}: need a robot id >= 0 and 0 <= START < END")
+    return out
+
+
+@dataclass
+class _Signal:
+    """One scheduled signal to an agent process (see the module docstring)."""
+
+    spec: str
+    signame: str
+    step: int
+    robots: tuple[int, ...]
+    child: Child | None = None
+    sent_at_rows: int | None = None
+
+
+@dataclass
+class FaultSchedule:
+    """Sends the ``--kill`` / ``--pause`` signals as the sim's ``metrics.csv`` grows; see the module docstring."""
+
+    run_dir: Path
+    signals: list[_Signal]
+    rows: int = 0
+    _offset: int = 0
+    paused: set[int] = field(default_factory=set)  # pids of stopped processes
+    killed: set[int] = field(default_factory=set)
+
+    @staticmethod
+    def plan(kills: Sequence[tuple[int, int]], pauses: Sequence[tuple[int, int, int]],
+             groups: Sequence[tuple[int, ...]], steps: int, run_dir: Path) -> FaultSchedule:
+        """Map each fault to the process holding its robot (``RunError`` for a spec that cannot be done); the
+        processes are attached with :meth:`bind` once started."""
+        n = sum(len(g) for g in groups)
+        owner = {r: g for g in groups for r in g}
+        out: list[_Signal] = []
+        for rid, step in kills:
+            spec = f"--kill {rid}@{step}"
+            if rid not in owner or step >= steps:
+                raise RunError(f"{spec}: need a robot in 0-{n - 1} and a step in 0-{steps - 1}")
+            out.append(_Signal(spec, "SIGKILL", step, owner[rid]))
+        windows: dict[tuple[int, ...], list[tuple[int, int]]] = {}
+        for rid, start, end in pauses:
+            spec = f"--pause {rid}@{start}-{end}"
+            if rid not in owner or start >= steps:
+                raise RunError(f"{spec}: need a robot in 0-{n - 1} and a start step in 0-{steps - 1}")
+            g = owner[rid]
+            for a, b in windows.get(g, []):
+                if start < b and a < end:
+                    raise RunError(f"{spec}: overlaps the pause {a}-{b} of the same agent process (robots "
+                                   f"{format_ids(g)})")
+            killed_before = [k for r, k in kills if owner.get(r) == g and k <= start]
+            if killed_before:
+                raise RunError(f"{spec}: that agent process (robots {format_ids(g)}) is killed at step "
+                               f"{min(killed_before)}, before the pause starts")
+            windows.setdefault(g, []).append((start, end))
+            out.append(_Signal(spec, "SIGSTOP", start, g))
+            out.append(_Signal(spec, "SIGCONT", min(end, steps), g))
+        out.sort(key=lambda s: (s.step, s.signame != "SIGCONT"))  # a SIGCONT first when a pause ends as one starts
+        return FaultSchedule(run_dir, out)
+
+    def bind(self, children: dict[tuple[int, ...], Child]) -> None:
+        """Attach the started agent process of every signal's robots."""
+        for s in self.signals:
+            s.child = children[s.robots]
+
+    def deaths(self) -> list[list[int]]:
+        """[robot, step] of every robot a ``--kill`` takes down (the sim holds that step until it is gone)."""
+        return sorted([r, s.step] for s in self.signals if s.signame == "SIGKILL" for r in s.robots)
+
+    def describe(self) -> list[str]:
+        """One line per fault saying which robots it takes down (a process holds them all)."""
+        return [f"{s.spec}: {s.signame} at step {s.step} to the agent process of robots {format_ids(s.robots)}"
+                for s in self.signals if s.signame != "SIGCONT"]
+
+    def _count_rows(self) -> int:
+        path = self.run_dir / "metrics.csv"
+        if not (self.run_dir / "run.json").exists() or not path.exists():
+            return 0
+        with open(path, "rb") as fh:
+            fh.seek(self._offset)
+            data = fh.read()
+        self._offset += len(data)
+        self.rows += data.count(b"\n")
+        return max(0, self.rows - 1)  # the header line
+
+    def poll(self) -> None:
+        """Send every signal whose step the sim has reached."""
+        if not any(s.sent_at_rows is None for s in self.signals):
+            return
+        done = self._count_rows()
+        for s in self.signals:
+            if s.sent_at_rows is None and done >= s.step and (self.run_dir / "run.json").exists():
+                self._send(s, done)
+
+    def _send(self, s: _Signal, done: int) -> None:
+        s.sent_at_rows = done
+        child = s.child
+        if child is None or child.proc.pid in self.killed or child.proc.poll() is not None:
+            return
+        pid = child.proc.pid
+        if s.signame == "SIGKILL":
+            self.killed.add(pid)
+            _signal_group(child.proc, signal.SIGKILL)
+            self.paused.discard(pid)
+        elif s.signame == "SIGSTOP":
+            self.paused.add(pid)
+            _signal_group(child.proc, signal.SIGSTOP)
+        else:
+            self.paused.discard(pid)
+            _signal_group(child.proc, signal.SIGCONT)
+        print(f"swarm run: {s.spec}: {s.signame} to {child.name} (robots {format_ids(s.robots)}) with {done} "
+              "steps recorded", file=sys.stderr, flush=True)
+
+    def release(self) -> None:
+        """SIGCONT every process still stopped (before shutdown: a stopped process cannot exit)."""
+        for s in self.signals:
+            if s.child is not None and s.child.proc.pid in self.paused:
+                self.paused.discard(s.child.proc.pid)
+                _signal_group(s.child.proc, signal.SIGCONT)
+
+    def faulted(self, child: Child) -> bool:
+        return child.proc.pid in self.killed
+
+    def record(self) -> list[dict[str, Any]]:
+        """What ``summary.json`` keeps: each signal, the step it was meant for and the rows recorded when sent."""
+        return [{"fault": s.spec, "signal": s.signame, "step": s.step, "robots": list(s.robots),
+                 "process": s.child.name if s.child is not None else None,
+                 "sent_with_steps_recorded": s.sent_at_rows} for s in self.signals]
 
 
 def auto_agents_per_process(n_robots: int, cores: int | None = None) -> int:
@@ -249,10 +420,15 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     launch = launch or LaunchOptions()
     p = prepare(opts)
     n = len(p.groups)
+    kills = tuple(getattr(opts, "kills", ()))
+    if (kills or launch.pauses) and opts.method != "dec-lct":
+        raise RunError(f"--kill/--pause: need agent processes (--method dec-lct); {opts.method} runs one planner "
+                       "process")
     ns = launch.namespace or fresh_namespace()
     entry = launch.listen or (f"tcp/127.0.0.1:{free_port()}",)
     per = launch.agents_per_process or auto_agents_per_process(n)
     groups = chunks(n, per) if opts.method == "dec-lct" else []
+    faults = FaultSchedule.plan(kills, launch.pauses, groups, p.steps, p.out) if kills or launch.pauses else None
     common = ["--namespace", ns, "--lease-ms", str(launch.lease_ms)]
     if launch.topology == "router":
         node_net = ["--mode", "client", *_each("--connect", entry)]
@@ -260,8 +436,10 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     else:
         node_net = ["--mode", "peer", "--listen", "tcp/127.0.0.1:0", *_each("--connect", entry)]
         sim_net = ["--mode", "peer", *_each("--listen", entry)]
-    info = {"topology": launch.topology, "agent_processes": len(groups) or 1,
-            "agents_per_process": per if groups else n}
+    info: dict[str, Any] = {"topology": launch.topology, "agent_processes": len(groups) or 1,
+                            "agents_per_process": per if groups else n}
+    if faults is not None and kills:
+        info["scheduled_deaths"] = faults.deaths()
     sim_argv = ["sim", *experiment_argv(opts), *common, *sim_net, "--out", str(p.out),
                 "--wait-agents-s", repr(launch.wait_agents_s), "--step-deadline-s", repr(opts.step_deadline_s),
                 "--run-info", json.dumps(info)]
@@ -286,28 +464,53 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
             if launch.topology == "peer":
                 wait_listening(sim, entry[0])
             if groups:
-                for ids in groups:
-                    swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
-                                                             *experiment_argv(opts), *fault_argv(opts),
-                                                             *common, *node_net])
+                agents = {ids: swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
+                                                                        *experiment_argv(opts), *fault_argv(opts),
+                                                                        *common, *node_net])
+                          for ids in groups}
+                if faults is not None:
+                    faults.bind(agents)
+                    for line in faults.describe():
+                        print(f"swarm run: {line}", file=sys.stderr, flush=True)
             else:
                 swarm.start("planner", ["planner", *experiment_argv(opts), *common, *node_net])
-            _supervise(swarm, sim)
+            _supervise(swarm, sim, faults)
         finally:
+            if faults is not None:
+                faults.release()
             swarm.close()
-    return dict(json.loads((p.out / "summary.json").read_text()))
+    summary = dict(json.loads((p.out / "summary.json").read_text()))
+    if faults is not None:
+        summary["process_faults"] = faults.record()
+        summary["kills"] = [list(k) for k in kills]
+        _write_json(p.out / "summary.json", summary)
+        if opts.progress:
+            died = ", ".join(f"robot {e['robot']} {e['event']} at step {e['step']}"
+                             for e in summary.get("robot_events", [])) or "none"
+            print(f"swarm run: process faults done; missing commands {summary.get('missing_commands')}; "
+                  f"robot events: {died}", file=sys.stderr, flush=True)
+    return summary
+
+
+def _write_json(path: Path, obj: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def _each(flag: str, values: Sequence[str]) -> list[str]:
     return [x for v in values for x in (flag, v)]
 
 
-def _supervise(swarm: Swarm, sim: Child) -> None:
-    """Wait for the sim; fail fast if another child dies first; then let the agents exit on their own."""
+def _supervise(swarm: Swarm, sim: Child, faults: FaultSchedule | None = None) -> None:
+    """Wait for the sim; fail fast if another child dies first (not one killed by ``faults``); then let the
+    agents exit on their own."""
     while sim.proc.poll() is None:
+        if faults is not None:
+            faults.poll()
         for c in swarm.children:
             rc = c.proc.poll()
-            if c is not sim and rc is not None and rc != 0:
+            if c is not sim and rc is not None and rc != 0 and not (faults is not None and faults.faulted(c)):
                 raise LaunchError(f"{c.name} process exited with code {rc}: {c.tail() or 'no output'} "
                                   f"(logs in {swarm.log_dir})", 2 if rc == 2 else 1)
         time.sleep(0.1)
@@ -315,7 +518,10 @@ def _supervise(swarm: Swarm, sim: Child) -> None:
     if rc != 0:
         raise LaunchError(f"the sim process exited with code {rc} (see above; logs in {swarm.log_dir})",
                           2 if rc == 2 else 1)
-    others = [c for c in swarm.children if c is not sim and c.name != "router"]
+    if faults is not None:
+        faults.release()
+    others = [c for c in swarm.children if c is not sim and c.name != "router"
+              and not (faults is not None and faults.faulted(c))]
     deadline = time.monotonic() + 15.0
     while any(c.proc.poll() is None for c in others) and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -3,6 +3,15 @@
 ``run_memory`` puts the sim server and either the agents (``dec-lct``) or the central planner (every other
 method) on one in-memory bus in one process, on a virtual-time event loop (deterministic; delays cost no
 wall time). The Zenoh launcher (:mod:`launcher`) reuses :func:`prepare` and :func:`finish`.
+
+Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to a
+:class:`FaultyTransport` under the agents (agent-to-agent keys only). Partitions are decided on the receive side
+and need the receiver's id, so with partitions the robots are split over one :class:`AgentHost` per side (per
+combination of sides, for several partitions), each on its own faulty transport whose ``receiver_rid`` is the
+side's lowest id: every robot of a host is on the same side, so that id stands for all of them. Without
+partitions one host holds every robot (the fault layer then decides per host, not per robot). ``kills``
+((rid, step) pairs) stop a robot at a step: the sim freezes it (``SimServer.kill_at``) and its host stops its
+core and withdraws its liveliness token when the step before is recorded, so the others get ``PeerLost``.
 """
 
 from __future__ import annotations
@@ -20,16 +29,17 @@ from typing import Any
 import numpy as np
 
 from sim_server.recording import McapRecorder, scenario_meta
-from sim_server.rundir import RunDirWriter, RunMeta, summarize
+from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
 from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
 from swarm_agents.core.config import METHODS, ConfigError, ControlConfig
-from transport.fault import FaultPlan, FaultyTransport
+from transport.droplog import merge_counts
+from transport.fault import FaultPlan, FaultyTransport, Partition
 from transport.keyexpr import fresh_namespace, is_agent_to_agent
 from transport.memory import MemoryBus, MemoryTransport
 
-from .host import AgentHost
+from .host import DROP_DIAG_PREFIX, AgentHost
 from .planner_node import PlannerNode
 from .progress import Progress
 from .setup import control_config
@@ -62,6 +72,10 @@ class RunOptions:
     control_overrides: tuple[tuple[str, Any], ...] = ()
     realtime_hz: float | None = None
     step_deadline_s: float = 60.0
+    kills: tuple[tuple[int, int], ...] = ()
+    """(robot id, step): the robot dies at the start of that step (memory: see the module docstring)."""
+    partitions: tuple[str, ...] = ()
+    """Partition specs (``"0,1|2,3@10-40"``, :meth:`Partition.parse`) for the agent-to-agent fault layer."""
 
 
 @dataclass
@@ -101,9 +115,18 @@ def load(opts: RunOptions) -> Prepared:
     cfg = control_config(scenario, overrides)
     try:
         faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
-                           duplicate=opts.duplicate)
+                           duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
     except ValueError as exc:
         raise RunError(f"fault options: {exc}") from None
+    for part in faults.partitions:
+        outside = sorted(r for g in part.groups for r in g if r >= scenario.n_robots)
+        if outside:
+            raise RunError(f"--partition {part.spec()}: robots {outside} do not exist ({scenario.n_robots} robots)")
+    for rid, step in opts.kills:
+        if not 0 <= rid < scenario.n_robots:
+            raise RunError(f"--kill {rid}@{step}: no robot {rid} ({scenario.n_robots} robots)")
+        if not 0 <= step < scenario.world.steps:
+            raise RunError(f"--kill {rid}@{step}: step must lie in [0, {scenario.world.steps})")
     try:
         SimSettings(steps=scenario.world.steps, step_deadline_s=opts.step_deadline_s, realtime_hz=opts.realtime_hz)
     except ValueError as exc:
@@ -125,51 +148,93 @@ def make_cores(p: Prepared, rids: list[int]) -> list[AgentCore]:
     return [AgentCore(r, p.groups[r], len(p.groups), p.cfg, p.opts.method, timing) for r in rids]
 
 
+def host_layout(n_robots: int, faults: FaultPlan) -> list[tuple[list[int], int | None]]:
+    """The robot ids of each in-memory agent host and the receiver id its fault layer decides partitions for
+    (see the module docstring): one host of every robot without partitions, else one host per side."""
+    if not faults.partitions:
+        return [(list(range(n_robots)), None)]
+    sides: dict[tuple[int, ...], list[int]] = {}
+    for rid in range(n_robots):
+        sig = tuple(next((i for i, g in enumerate(part.groups) if rid in g), -1) for part in faults.partitions)
+        sides.setdefault(sig, []).append(rid)
+    return [(rids, rids[0]) for _, rids in sorted(sides.items(), key=lambda kv: kv[1][0])]
+
+
 async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     bus = MemoryBus()
     ns = fresh_namespace(prefix="mem")
     sim_t = MemoryTransport(bus, "sim")
-    node_t: Any = MemoryTransport(bus, "agents")
-    if not p.faults.is_noop:
-        node_t = FaultyTransport(node_t, p.faults, seed=p.opts.seed, applies_to=is_agent_to_agent)
+    layout = host_layout(len(p.groups), p.faults) if p.opts.method == "dec-lct" else [([], None)]
+    node_ts: list[Any] = []
+    for i, (_, receiver) in enumerate(layout):
+        t: Any = MemoryTransport(bus, "agents" if len(layout) == 1 else f"agents-{i}")
+        if not p.faults.is_noop:
+            t = FaultyTransport(t, p.faults, seed=p.opts.seed, receiver_rid=receiver, applies_to=is_agent_to_agent)
+        node_ts.append(t)
+    node_t = node_ts[0]
+    kills: dict[int, list[int]] = {}
+    for rid, step in p.opts.kills:
+        kills.setdefault(step, []).append(rid)
+    host_of: dict[int, AgentHost] = {}
     writer = RunDirWriter(p.out)
     progress = Progress(p.steps, f"{p.scenario.name} {p.opts.method} (memory)", enabled=p.opts.progress)
     recorder = McapRecorder(p.out / "recording.mcap", scenario_meta(p.scenario, p.opts.seed, p.opts.method))
 
+    def kill(step: int) -> None:
+        for rid in kills.get(step, ()):
+            if rid in host_of:
+                host_of[rid].kill(rid)
+
     def on_step(rec: StepRecord) -> None:
         recorder.write_step(rec, rec.telemetry)
         progress.update(rec)
+        kill(rec.step + 1)  # before the sim starts the next step (it freezes the robot then)
 
     sim = SimServer(p.scenario, p.opts.seed, sim_t, ns, sim_settings(p), writer, on_step=on_step)
+    for rid, step in p.opts.kills:
+        sim.kill_at(step, rid)
     writer.write_run_json({"namespace": ns, "transport": "memory", "endpoints": [], "robot_ids": list(range(
         len(p.groups))), "scenario": p.scenario.name, "method": p.opts.method, "seed": p.opts.seed})
-    host: AgentHost | None = None
+    hosts: list[AgentHost] = []
+    planner: PlannerNode | None = None
+    workers: list[asyncio.Task[None]] = []
     if p.opts.method == "dec-lct":
-        host = AgentHost(make_cores(p, list(range(len(p.groups)))), node_t, ns)
-        await host.start()
-        worker = asyncio.create_task(host.run())
+        for (rids, _), t in zip(layout, node_ts, strict=True):
+            # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
+            host = AgentHost(make_cores(p, rids), t, ns, peer_lost_grace_s=0.0)
+            hosts.append(host)
+            host_of.update(dict.fromkeys(rids, host))
+        for host in hosts:
+            await host.start()
+        workers = [asyncio.create_task(host.run()) for host in hosts]
+        kill(0)
     else:
         planner = PlannerNode(p.cfg, p.opts.method, p.groups, node_t, ns)
         await planner.start()
-        worker = asyncio.create_task(planner.run(p.steps))
+        workers = [asyncio.create_task(planner.run(p.steps))]
     try:
         records = await sim.run()
     finally:
-        if host is not None:
+        for host in hosts:
             host.stop()
-        worker.cancel()
-        with contextlib_suppress():
-            await worker
-        if host is not None:
+        for worker in workers:
+            worker.cancel()
+            with contextlib_suppress():
+                await worker
+        for host in hosts:
             await host.close()
         writer.close()
         recorder.close()
         progress.close()
+    drop_logs = [sim.drops, *(h.drops for h in hosts), *([planner.drops] if planner is not None else [])]
     stats = {
-        "messages_sent": sim_t.stats.messages_sent + node_t.stats.messages_sent,
-        "messages_dropped_fault": int(getattr(node_t.stats, "dropped_by_fault", 0)),
-        "bad_messages_dropped": sim.drops.total + (host.drops.total if host else 0),
+        "messages_sent": sim_t.stats.messages_sent + sum(t.stats.messages_sent for t in node_ts),
+        "messages_dropped_fault": int(sum(getattr(t.stats, "dropped_by_fault", 0) for t in node_ts)),
+        "bad_messages_dropped": sum(d.total for d in drop_logs),
+        "bad_messages_by_reason": merge_counts(*(d.counts() for d in drop_logs)),
         "missing_commands": sim.stats.missing_commands,
+        "extra": {"killed_robots": sorted(r for h in hosts for r in h.killed),
+                  "peers_lost": int(sum(h.stats.peers_lost for h in hosts)), "agent_hosts": len(hosts)},
     }
     return records, stats
 
@@ -197,6 +262,9 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
     fallbacks = {k: int(sum(1 for r in records if any(d.get(k, 0) for d in r.diags.values())))
                  for k in diag_keys}
     deadlines_fired = int(sum(d.get("timeouts", 0) for r in records for d in r.diags.values()))
+    by_reason = stats.get("bad_messages_by_reason")
+    if by_reason is None:  # agents in other processes: their counters ride in the commands' diagnostics
+        by_reason = merge_counts(dict(stats.get("sim_drops_by_reason", {})), agent_drops_by_reason(records))
     meta = RunMeta(scenario=p.scenario.name, method=p.opts.method, transport=transport, seed=p.opts.seed,
                    n_robots=len(p.groups), messages_sent=int(stats.get("messages_sent", 0)),
                    bad_messages_dropped=int(stats.get("bad_messages_dropped", 0)),
@@ -206,10 +274,16 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),
                        "fallback_steps": fallbacks,
+                       "bad_messages_by_reason": dict(by_reason),
+                       "disconnected_steps_global": sum(1 for r in records
+                                                        if r.metrics.lambda2 <= DISCONNECTED_TOL),
+                       "disconnected_steps_subgroup": sum(1 for r in records
+                                                          if r.metrics.lambda2_min_subgroup <= DISCONNECTED_TOL),
+                       "kills": [list(k) for k in p.opts.kills],
                        "round_deadlines_fired": deadlines_fired,
                        "admm_rounds_median": _median([max((d.get("admm_rounds", 0) for d in r.diags.values()),
                                                           default=0) for r in records]),
-                       "faults": dataclasses.asdict(p.faults) if not p.faults.is_noop else None,
+                       "faults": _faults_json(p.faults),
                        **_nees_summary(records),
                        **dict(stats.get("extra", {})),
                    })
@@ -219,6 +293,25 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
     if p.opts.figures and records:
         render_figures(p, records)
     return summary
+
+
+def _faults_json(plan: FaultPlan) -> dict[str, Any] | None:
+    if plan.is_noop:
+        return None
+    return {**dataclasses.asdict(plan), "partitions": [pt.spec() for pt in plan.partitions]}
+
+
+def agent_drops_by_reason(records: list[StepRecord]) -> dict[str, int]:
+    """``{reason: count}`` of the agents' validation drops, from the cumulative ``host_drop_<reason>``
+    counters in their commands' diagnostics (the latest value each robot reported, summed over robots)."""
+    latest: dict[str, dict[int, float]] = {}
+    for r in records:
+        for rid, d in r.diags.items():
+            for key, value in d.items():
+                if key.startswith(DROP_DIAG_PREFIX):
+                    per_robot = latest.setdefault(key[len(DROP_DIAG_PREFIX):], {})
+                    per_robot[rid] = max(per_robot.get(rid, 0.0), float(value))
+    return merge_counts({k: int(sum(v.values())) for k, v in latest.items()})
 
 
 def render_figures(p: Prepared, records: list[StepRecord], at: tuple[int, ...] | None = None) -> None:

@@ -264,6 +264,10 @@ def test_page_draws_a_replayed_run_and_its_step_counter_advances(stack: Stack, b
         pixels = browser.js(COUNT_COLORS % json.dumps(SMALL8_COLORS))
         assert pixels["magenta"] > 50 and pixels["blue"] > 50, pixels
         assert d2["edges"] >= 1 and d2["ellipses"] and d2["obstacles"] == 1
+        # the robots' own estimates (raw estimator: the measurement) with one ellipse each, and a legend saying so
+        assert d2["estimates"] and d2["ellipsesDrawn"] == 8
+        assert "estimate = measurement, 90% (σ_s) ellipse" in browser.js(
+            "return document.getElementById('legend').textContent")
         png = browser.screenshot(tmp_path / "dashboard-running.png", ROOT / "runs" / "dashboard-screenshot.png")
         assert png.startswith(b"\x89PNG") and len(png) > 20_000
         assert replay.wait(60) == 0

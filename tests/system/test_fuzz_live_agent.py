@@ -10,7 +10,9 @@ steps the receivers have finished, malformed keys, and fake liveliness tokens. E
 before it is sent to be one no receiver may act on (:func:`never_valid`), so the premise "the garbage is
 never valid" is part of the test. Pinned: the run completes with exit 0; every step is in ``metrics.csv``
 and ``recording.mcap``; per-step metrics (except wall time), recorded truth, applied commands and final
-positions are identical to the clean run; ``summary.json`` counts the dropped garbage.
+positions are identical to the clean run; ``summary.json`` counts the dropped garbage, per reason too
+(``bad_messages_by_reason``: the sim's own counts plus the agents', which ride in their commands' diagnostics
+as ``host_drop_<reason>``), and every reason the corpus is sure to provoke is counted.
 
 Left out on purpose, because the runtime acts on them today (see the report of issue 5): a valid command on
 a key that names no robot (``<ns>/agent/x/cmd``: the sim decodes it without a sender check and applies
@@ -420,7 +422,13 @@ def test_garbage_on_every_kind_never_changes_a_live_run(tmp_path: Path) -> None:
     for a, b in zip(clean_steps, dirty_steps, strict=True):
         assert np.array_equal(a["truth"], b["truth"]) and np.array_equal(a["u"], b["u"]), a["step"]
         assert a["edges"] == b["edges"] and a["missing"] == b["missing"] == (), a["step"]
-    assert clean_summary["bad_messages_dropped"] == 0
+    assert clean_summary["bad_messages_dropped"] == 0 and clean_summary["bad_messages_by_reason"] == {}
     assert summary["bad_messages_dropped"] > 0, summary["bad_messages_dropped"]
+    by_reason = summary["bad_messages_by_reason"]
+    assert sum(by_reason.values()) == summary["bad_messages_dropped"], by_reason
+    provoked = {"not_msgpack", "bad_version", "unknown_type", "unexpected_type", "unknown_field", "missing_field",
+                "not_finite", "sender_mismatch", "bad_key", "too_large"}
+    assert {r for r in provoked if by_reason.get(r, 0) > 0} == provoked, by_reason
+    assert any(k.startswith("host_drop_") for s in dirty_steps for d in s["diags"].values() for k in d)
     logs = "".join(p.read_text(errors="replace") for p in (dirty_dir / "logs").glob("*.log"))
     assert "Traceback" not in logs

@@ -293,3 +293,80 @@ def test_scene_from_a_shipped_scenario() -> None:
     assert scene.steps == 60
     missing = scene_from_scenario(SceneInfo(), "no-such-scenario")
     assert missing.sensor_cov is None and "not found" in missing.sources[-1]
+
+
+# ---------------------------------------------------------------------------------------------- estimates
+
+
+def _with_estimates(n: int = 5, seed: int = 3, missing: tuple[int, ...] = (2,)) -> StepTelemetry:
+    rng = np.random.default_rng(seed)
+    truth = rng.uniform(-1, 1, (n, 2))
+    a = rng.normal(0, 0.05, (n, 2, 2))
+    cov = a @ a.transpose(0, 2, 1)
+    est = truth + rng.normal(0, 0.02, (n, 2))
+    est[list(missing)] = np.nan
+    cov[list(missing)] = np.nan
+    return StepTelemetry(step=4, truth=truth, measured=truth, groups=[i % 2 for i in range(n)], edges=[(0, 1)],
+                         targets=truth, metrics={"lambda2": 0.5}, estimates=est, est_cov=cov)
+
+
+def test_step_telemetry_round_trips_with_and_without_estimates() -> None:
+    msg = _with_estimates()
+    back = codec.decode(codec.encode(msg), StepTelemetry)
+    assert back == msg and back.estimates is not None and back.est_cov is not None
+    assert np.isnan(back.estimates[2]).all() and np.isfinite(back.estimates[[0, 1, 3, 4]]).all()
+    assert np.array_equal(back.est_cov, msg.est_cov, equal_nan=True)
+    plain = StepTelemetry(step=1, truth=[[0.0, 0.0]], measured=[[0.0, 0.0]], groups=[0], edges=[],
+                          targets=[[1.0, 1.0]])
+    wire = msgpack.unpackb(codec.encode(plain))
+    assert "estimates" not in wire and "est_cov" not in wire  # the wire of a recording made before them
+    back_plain = codec.decode(codec.encode(plain), StepTelemetry)
+    assert back_plain == plain and back_plain.estimates is None and back_plain.est_cov is None
+    assert back != plain
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    (lambda w: w.pop("est_cov"), "missing_field"),
+    (lambda w: w.update(estimates=w["estimates"][:-1]), "bad_shape"),
+    (lambda w: w.update(est_cov=[[1.0, 0.0, 0.0, 1.0]] * len(w["estimates"])), "bad_shape"),
+    (lambda w: w["estimates"][0].__setitem__(0, math.inf), "not_finite"),
+    (lambda w: w["estimates"][0].__setitem__(0, math.nan), "not_finite"),  # a partial row
+    (lambda w: w["est_cov"][0][0].__setitem__(0, -1.0), "not_psd"),
+    (lambda w: w["est_cov"][0].__setitem__(0, [1.0, 0.5]), "not_symmetric"),
+    (lambda w: w["estimates"][0].__setitem__(0, "x"), "bad_type"),
+    (lambda w: w.update(estimates=None), "missing_field"),
+])
+def test_bad_estimates_are_refused_with_a_reason(change: object, reason: str) -> None:
+    wire = msgpack.unpackb(codec.encode(_with_estimates()))
+    change(wire)  # type: ignore[operator]
+    with pytest.raises(codec.DecodeError) as err:
+        codec.decode(msgpack.packb(wire), StepTelemetry)
+    assert err.value.reason == reason, err.value
+    state = DashboardState(NS)
+    assert state.on_sample(STEP_KEY, msgpack.packb(wire), 0.0) == "dropped"
+    assert state.drops.by_reason == {reason: 1}
+
+
+@pytest.mark.parametrize("confidence", [0.9, 0.999, 1 - 1e-5])
+def test_frame_ellipses_of_the_posterior_match_an_eigendecomposition(confidence: float) -> None:
+    msg = _with_estimates(n=6, missing=(1, 4))
+    state = DashboardState(NS, SceneInfo(namespace=NS, confidence=confidence))
+    state.on_sample(STEP_KEY, codec.encode(msg), 0.0)
+    frame = json.loads(json.dumps(state.snapshot(0.0)["frame"], allow_nan=False))  # what the page gets
+    assert frame["estimates"][1] is None and frame["est_ellipses"][4] is None
+    k = math.sqrt(-2 * math.log(1 - confidence))
+    assert msg.estimates is not None and msg.est_cov is not None
+    for i in (0, 2, 3, 5):
+        assert frame["estimates"][i] == pytest.approx(msg.estimates[i].tolist(), abs=1e-5)
+        major, minor, theta = frame["est_ellipses"][i]
+        values, vectors = np.linalg.eigh(msg.est_cov[i])  # the independent reference
+        assert (major, minor) == pytest.approx((k * math.sqrt(values[1]), k * math.sqrt(values[0])), rel=1e-5)
+        assert abs(np.array([math.cos(theta), math.sin(theta)]) @ vectors[:, 1]) == pytest.approx(1.0, abs=1e-5)
+    # the sensor ellipse of the scene, for runs without estimates
+    cov = ((0.003, 0.001), (0.001, 0.004))
+    doc = SceneInfo(sensor_cov=cov, confidence=confidence).to_json()
+    values, _ = np.linalg.eigh(np.array(cov))
+    assert doc["sensor_ellipse"][:2] == pytest.approx([k * math.sqrt(values[1]), k * math.sqrt(values[0])], rel=1e-5)
+    no_est = DashboardState(NS)
+    feed(no_est, range(1))
+    assert no_est.snapshot(0.0)["frame"]["estimates"] is None

@@ -2,7 +2,7 @@
 // The first event is a snapshot (everything so far), then updates; a restart of the run arrives as a new snapshot
 // with a higher epoch. window.__dashboard exposes a small debug state (read by the browser test).
 import { Arena } from "./arena.js";
-import { Chart, fmt } from "./charts.js";
+import { Chart, fmt, pct } from "./charts.js";
 import { alpha, groupColor, groupName } from "./colors.js";
 
 const CHARTS = [
@@ -161,6 +161,7 @@ function legendIcon(kind, color) {
     g.strokeStyle = alpha(color, 0.5); g.lineWidth = 1; g.stroke();
     g.beginPath(); g.arc(11, 7, 2.6, 0, 7); g.fillStyle = "#fff"; g.fill(); g.strokeStyle = color; g.lineWidth = 1.5; g.stroke();
   }
+  if (kind === "dot") { g.beginPath(); g.arc(11, 7, 2, 0, 7); g.fillStyle = alpha(color, 0.7); g.fill(); }
   if (kind === "edge") { g.beginPath(); g.moveTo(2, 10); g.lineTo(20, 4); g.strokeStyle = "rgba(31,41,55,0.85)"; g.lineWidth = 2.2; g.stroke(); }
   if (kind === "target") { g.beginPath(); g.moveTo(7, 3); g.lineTo(15, 11); g.moveTo(7, 11); g.lineTo(15, 3); g.strokeStyle = color; g.lineWidth = 2; g.stroke(); }
   if (kind === "obstacle") { g.beginPath(); g.arc(11, 7, 6, 0, 7); g.fillStyle = "rgba(100,110,128,0.3)"; g.fill(); g.strokeStyle = "rgba(75,85,99,0.8)"; g.lineWidth = 1.3; g.stroke(); }
@@ -172,7 +173,12 @@ function renderLegend() {
   const f = S.frame, names = S.scene.group_names || [];
   const counts = new Map();
   if (f) for (const g of f.groups) counts.set(g, (counts.get(g) || 0) + 1);
-  const key = JSON.stringify([...counts.entries()].sort()) + names.join(",") + (arena.ellipse ? "e" : "");
+  const est = arena.hasEstimates();
+  // the raw estimator's estimate is the measurement itself: then say so instead of listing both
+  const raw = est && f.estimates.every((e, i) => !e || (Math.abs(e[0] - f.measured[i][0]) < 1e-4 &&
+                                                         Math.abs(e[1] - f.measured[i][1]) < 1e-4));
+  const key = JSON.stringify([...counts.entries()].sort()) + names.join(",") + (arena.ellipse ? "e" : "") +
+    (est ? "E" : "") + (raw ? "R" : "") + (S.scene.estimator || "");
   if (key === S.legendKey) return;
   S.legendKey = key;
   const el = $("legend");
@@ -190,8 +196,17 @@ function renderLegend() {
   const sep = document.createElement("span"); sep.className = "sep"; el.appendChild(sep);
   const grey = "#4b5563";
   item(legendIcon("robot", grey), "true position");
-  const conf = Math.round((S.scene.confidence || 0.9) * 100);
-  item(legendIcon("measured", grey), arena.ellipse ? `measured, ${conf}% ellipse` : "measured (covariance unknown)");
+  const conf = `${pct(S.scene.confidence)} (σ_s)`;
+  if (raw) {
+    item(legendIcon("measured", grey), `estimate = measurement, ${conf} ellipse of its covariance`);
+  } else if (est) {
+    const kf = S.scene.estimator === "kalman";
+    item(legendIcon("measured", grey), `${kf ? "Kalman estimate" : "estimate"}, ${conf} ellipse of its ${kf ? "posterior " : ""}covariance`);
+    item(legendIcon("dot", grey), "raw measurement");
+  } else {
+    item(legendIcon("measured", grey), arena.ellipse ? `measured, ${conf} ellipse of the sensor covariance` : "measured (covariance unknown)");
+  }
+  $("t-measured-label").textContent = est ? "estimates" : "measured";
   item(legendIcon("edge", grey), "enforced tree edge");
   item(legendIcon("target", grey), "task target");
   item(legendIcon("trail", grey), `last ${TRAIL_MAX} steps`);
@@ -215,7 +230,9 @@ function renderBanner() {
 
 function renderFoot() {
   const i = S.info, sc = S.scene, el = $("foot");
-  const cov = sc.sensor_cov ? `sensor covariance [[${sc.sensor_cov[0].join(", ")}], [${sc.sensor_cov[1].join(", ")}]] m²` : "sensor covariance unknown";
+  const conf = pct(sc.confidence);
+  const cov = arena.hasEstimates() ? `${conf} of each robot's ${sc.estimator === "kalman" ? "Kalman posterior" : "estimate"} covariance`
+    : sc.sensor_cov ? `${conf} of sensor covariance [[${sc.sensor_cov[0].join(", ")}], [${sc.sensor_cov[1].join(", ")}]] m²` : "sensor covariance unknown";
   const items = [
     ["zenoh links", i.links === null || i.links === undefined ? "n/a" : String(i.links)],
     ["last telemetry", i.since_last_s === null || i.since_last_s === undefined ? "never" : `${i.since_last_s.toFixed(1)} s ago`],
@@ -248,7 +265,9 @@ function render() {
   window.__dashboard = { status: st, step: S.frame ? S.frame.step : null, epoch: S.epoch, seq: S.seq,
                          robotsDrawn: arena.robotsDrawn, rows: S.rows.length, events: S.events,
                          renders: S.renders, dropped: S.info.dropped || 0, restarts: S.info.restarts || 0,
-                         edges: S.frame ? S.frame.edges.length : 0, ellipses: Boolean(arena.ellipse),
+                         edges: S.frame ? S.frame.edges.length : 0,
+                         ellipses: Boolean(arena.ellipse) || arena.hasEstimates(), estimates: arena.hasEstimates(),
+                         ellipsesDrawn: arena.ellipsesDrawn || 0,
                          obstacles: (S.scene.obstacles || []).length };
 }
 

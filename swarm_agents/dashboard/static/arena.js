@@ -1,6 +1,10 @@
-// The arena view: obstacles, trails, the enforced tree, uncertainty ellipses, measured and true positions,
-// task targets. World coordinates in metres, y up; equal scale on both axes; the view only grows within a run
+// The arena view: obstacles, trails, the enforced tree, uncertainty ellipses, the robots' estimates (or the
+// measurements), true positions, task targets. When the telemetry carries the robots' own estimates, each robot's
+// hollow marker is its estimate with the confidence ellipse of its posterior covariance (axes computed by the
+// dashboard server, frame.est_ellipses); otherwise the marker is the measurement with the sensor covariance's
+// ellipse (scene.sensor_ellipse). World coordinates in metres, y up; equal scale on both axes; the view only grows within a run
 // (so the picture does not jump), and starts over when the run restarts.
+import { pct } from "./charts.js";
 import { alpha, groupColor, groupName } from "./colors.js";
 
 const MARGIN_M = 0.18;
@@ -41,8 +45,13 @@ export class Arena {
 
   setScene(scene) {
     this.scene = scene || {};
-    this.ellipse = ellipseOf(this.scene.sensor_cov, this.scene.confidence || 0.9);
+    const e = this.scene.sensor_ellipse;
+    this.ellipse = e ? { major: e[0], minor: e[1], theta: e[2] }
+                     : ellipseOf(this.scene.sensor_cov, this.scene.confidence || 0.9);
   }
+
+  // True when the latest frame has the robots' own estimates (then markers and ellipses are the estimates').
+  hasEstimates() { return Boolean(this.frame && this.frame.estimates && this.frame.est_ellipses); }
 
   reset() { this.bounds = null; }
 
@@ -133,15 +142,19 @@ export class Arena {
         ctx.stroke();
       }
     }
-    // uncertainty ellipses around the measurements
-    const el = this.ellipse;
-    if (this.opts.ellipses && el) {
+    // uncertainty ellipses: around each robot's estimate (its posterior), else around the measurement (sensor)
+    const useEst = this.hasEstimates();
+    const marks = useEst ? frame.estimates : frame.measured;
+    this.ellipsesDrawn = 0;
+    if (this.opts.ellipses && (useEst || this.ellipse)) {
       for (let i = 0; i < n; i++) {
-        const [mx, my] = frame.measured[i];
+        const p = marks[i], e = useEst ? frame.est_ellipses[i] : [this.ellipse.major, this.ellipse.minor, this.ellipse.theta];
+        if (!p || !e) continue;
         ctx.beginPath();
-        ctx.ellipse(T.px(mx), T.py(my), el.major * T.s, el.minor * T.s, -el.theta, 0, 2 * Math.PI);
-        ctx.fillStyle = alpha(colors[i], 0.07); ctx.fill();
-        ctx.lineWidth = 1; ctx.strokeStyle = alpha(colors[i], 0.38); ctx.stroke();
+        ctx.ellipse(T.px(p[0]), T.py(p[1]), Math.max(e[0] * T.s, 0.5), Math.max(e[1] * T.s, 0.5), -e[2], 0, 2 * Math.PI);
+        ctx.fillStyle = alpha(colors[i], 0.08); ctx.fill();
+        ctx.lineWidth = 1.1; ctx.strokeStyle = alpha(colors[i], 0.5); ctx.stroke();
+        this.ellipsesDrawn += 1;
       }
     }
     // the enforced tree
@@ -155,13 +168,22 @@ export class Arena {
       }
       ctx.stroke();
     }
-    // measurement error and measured positions
+    // estimates (or measurements): a hollow marker joined to the true position by its error
     if (this.opts.measured) {
+      if (useEst) { // the raw measurements as small dots, for comparison
+        for (let i = 0; i < n; i++) {
+          const [mx, my] = frame.measured[i];
+          ctx.beginPath(); ctx.arc(T.px(mx), T.py(my), 1.6, 0, 2 * Math.PI);
+          ctx.fillStyle = alpha(colors[i], 0.6); ctx.fill();
+        }
+      }
       for (let i = 0; i < n; i++) {
-        const [tx, ty] = frame.truth[i], [mx, my] = frame.measured[i];
-        ctx.beginPath(); ctx.moveTo(T.px(tx), T.py(ty)); ctx.lineTo(T.px(mx), T.py(my));
+        const p = marks[i];
+        if (!p) continue;
+        const [tx, ty] = frame.truth[i];
+        ctx.beginPath(); ctx.moveTo(T.px(tx), T.py(ty)); ctx.lineTo(T.px(p[0]), T.py(p[1]));
         ctx.lineWidth = 1; ctx.strokeStyle = alpha(colors[i], 0.55); ctx.stroke();
-        ctx.beginPath(); ctx.arc(T.px(mx), T.py(my), 3, 0, 2 * Math.PI);
+        ctx.beginPath(); ctx.arc(T.px(p[0]), T.py(p[1]), 3, 0, 2 * Math.PI);
         ctx.fillStyle = "#ffffff"; ctx.fill();
         ctx.lineWidth = 1.6; ctx.strokeStyle = colors[i]; ctx.stroke();
       }
@@ -229,12 +251,16 @@ export class Arena {
     const [tx, ty] = frame.truth[best], [qx, qy] = frame.measured[best], [cx, cy] = frame.targets[best];
     const deg = frame.edges.filter(([a, b]) => a === best || b === best).length;
     tip.innerHTML = "";
+    const cm = (x, y) => `${(Math.hypot(x - tx, y - ty) * 100).toFixed(1)} cm`;
     const lines = [
       `robot ${best} · ${groupName(frame.groups[best], this.scene.group_names)}`,
       `true (${tx.toFixed(3)}, ${ty.toFixed(3)}) m`,
-      `measured (${qx.toFixed(3)}, ${qy.toFixed(3)}) · error ${(Math.hypot(qx - tx, qy - ty) * 100).toFixed(1)} cm`,
-      `target ${(Math.hypot(cx - tx, cy - ty)).toFixed(3)} m away · ${deg} tree edge${deg === 1 ? "" : "s"}`,
+      `measured (${qx.toFixed(3)}, ${qy.toFixed(3)}) · error ${cm(qx, qy)}`,
     ];
+    const est = this.hasEstimates() ? frame.estimates[best] : null, el = est ? frame.est_ellipses[best] : null;
+    if (est) lines.push(`estimate (${est[0].toFixed(3)}, ${est[1].toFixed(3)}) · error ${cm(est[0], est[1])}`);
+    if (el) lines.push(`${pct(this.scene.confidence)} ellipse ${(el[0] * 100).toFixed(1)} × ${(el[1] * 100).toFixed(1)} cm (semi-axes)`);
+    lines.push(`target ${(Math.hypot(cx - tx, cy - ty)).toFixed(3)} m away · ${deg} tree edge${deg === 1 ? "" : "s"}`);
     lines.forEach((t, k) => { const d = document.createElement("div"); d.textContent = t; if (!k) d.style.fontWeight = "650"; tip.appendChild(d); });
     tip.hidden = false;
     tip.style.left = `${Math.min(mx + 14, rect.width - 250)}px`;

@@ -20,6 +20,12 @@ function tickLabel(v, decimals) {
   return v.toFixed(decimals);
 }
 
+// A probability as a percentage that keeps the nines: 0.9 -> "90%", 0.999 -> "99.9%", 1 - 1e-5 -> "99.999%".
+export function pct(c) {
+  const p = (c || 0.9) * 100;
+  return `${p >= 99 ? +p.toFixed(4) : Math.round(p)}%`;
+}
+
 export function fmt(v, digits = 3) {
   if (v === null || v === undefined || Number.isNaN(v)) return "–";
   const a = Math.abs(v);

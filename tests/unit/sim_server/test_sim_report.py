@@ -1,4 +1,5 @@
-"""Figures render to real PNG files; the report table has one row per run and fails cleanly."""
+"""Figures render to real PNG files; the report table has one row per run and fails cleanly; Fig. 2 snapshots
+of recorded runs draw the recorded robots where the recording has them."""
 
 from __future__ import annotations
 
@@ -7,13 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib import image as mpimg
+from matplotlib.colors import to_rgb
 
-from sim_server.figures import fig2_snapshot, fig3_metrics
+from sim_server.figures import DPI, fig2_figure, fig2_snapshot, fig3_metrics
 from sim_server.metrics import MetricSpec, evaluate
 from sim_server.radio import links
-from sim_server.report import TABLE_COLUMNS, ReportError, report
+from sim_server.recording import McapRecorder, read_recording, scenario_meta
+from sim_server.report import TABLE_COLUMNS, ReportError, parse_steps, report
 from sim_server.rundir import RunDirWriter, RunMeta, StepExtras, load_metrics_csv, summarize
 from sim_server.scenario import group_of, load_scenario
+from sim_server.server import StepRecord
 from sim_server.world import World
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -23,20 +28,28 @@ def is_png(path: Path) -> bool:
     return path.is_file() and path.stat().st_size > 2000 and path.read_bytes()[:8] == PNG_MAGIC
 
 
-def make_run(path: Path, method: str, seed: int, steps: int = 5) -> Path:
+def make_run(path: Path, method: str, seed: int, steps: int = 5, record: bool = False) -> Path:
     s = load_scenario("small8")
     world, spec = World(s, seed), MetricSpec.from_scenario(s)
     metrics, extras = [], []
+    recorder = McapRecorder(path / "recording.mcap", scenario_meta(s, seed, method)) if record else None
     with RunDirWriter(path) as writer:
-        for _ in range(steps):
+        for k in range(steps):
             obs = world.observe()
+            before = world.positions
             u = np.clip(obs.targets - obs.measured, -0.5, 0.5)
             world.advance(u)
-            m = evaluate(spec, world.step, world.positions, world.targets(), u, u)
+            m = evaluate(spec, k if record else world.step, world.positions, world.targets(), u, u)  # as the sim
             e = StepExtras(tree_edges=7, admm_iterations_max=4)
             writer.write_step(m, e)
             metrics.append(m)
             extras.append(e)
+            if recorder is not None:
+                edges = tuple(links(world.positions, s.radio.range_m)[:7])
+                recorder.write_step(StepRecord(k, before, world.positions, obs.measured, obs.targets, u, u, m, e,
+                                               edges, {}, ()))
+        if recorder is not None:
+            recorder.close()
         meta = RunMeta(scenario=s.name, method=method, transport="memory", seed=seed, n_robots=8)
         writer.write_summary(summarize(metrics, extras, meta, world.positions))
     return path
@@ -86,3 +99,54 @@ def test_report_errors_are_one_line(tmp_path: Path) -> None:
         with pytest.raises(ReportError) as err:
             report(bad)
         assert "\n" not in str(err.value)
+
+
+def test_snapshot_steps_draw_the_recorded_robots_where_the_recording_has_them(tmp_path: Path) -> None:
+    runs = [make_run(tmp_path / "a", "dec-lct", 0, steps=6, record=True),
+            make_run(tmp_path / "b", "mccst", 1, steps=6, record=True)]
+    out = tmp_path / "report"
+    report(runs, out, snapshot_steps="0,5,3")
+    for name in ("dec-lct_s0", "mccst_s1"):
+        for k in (0, 3, 5):
+            assert is_png(out / f"fig2_{name}_step{k:04d}.png")
+    md = (out / "report.md").read_text()
+    assert "fig2_mccst_s1_step0005.png" in md and "fig3_metrics.png" in md
+    # rebuild the same figure: same pixels as the report's file, and its axes say where each robot went
+    rec = read_recording(runs[1])
+    step = rec.steps[5]
+    groups = np.asarray(rec.meta["groups"])
+    names = rec.meta["group_names"]
+    fig = fig2_figure(step["truth"], groups, names, np.asarray(rec.meta["obstacles"]), rec.meta["obstacle_radius_m"],
+                      step["edges"], step["targets"], title="small8 mccst, step 5",
+                      trails=np.stack([s["truth"] for s in rec.steps[:6]]))
+    fig2_snapshot(step["truth"], groups, names, np.asarray(rec.meta["obstacles"]), rec.meta["obstacle_radius_m"],
+                  step["edges"], step["targets"], tmp_path / "again.png", title="small8 mccst, step 5",
+                  trails=np.stack([s["truth"] for s in rec.steps[:6]]))
+    png = mpimg.imread(out / "fig2_mccst_s1_step0005.png")
+    assert np.array_equal(png, mpimg.imread(tmp_path / "again.png"))
+    fig.savefig(tmp_path / "probe.png", dpi=DPI)  # lays the figure out exactly as the file was
+    ax = fig.axes[0]
+    height = png.shape[0]
+    hits = 0
+    for m, name in enumerate(names):
+        dots = next(c for c in ax.collections if c.get_gid() == f"robots-{m}")
+        assert np.allclose(dots.get_offsets(), step["truth"][groups == m])  # the plotted points are the recording's
+        want = np.array(to_rgb(name))
+        for px, py in ax.transData.transform(step["truth"][groups == m]):
+            r, c = round(height - py), round(px)
+            patch = png[r - 1:r + 2, c - 1:c + 2, :3].reshape(-1, 3)
+            hits += int((np.abs(patch - want).max(axis=1) < 0.12).any())
+    assert hits >= 0.8 * len(groups), f"only {hits} of {len(groups)} robots have their subgroup's colour"
+
+
+def test_snapshot_step_errors_are_one_line(tmp_path: Path) -> None:
+    recorded = make_run(tmp_path / "rec", "dec-lct", 0, steps=3, record=True)
+    plain = make_run(tmp_path / "plain", "dec-lct", 0, steps=3)
+    cases = [([recorded], "0,3", "beyond the run"), ([recorded, plain], "0", "recording"),
+             ([recorded], "0,-1", "steps >= 0"), ([recorded], "", "steps >= 0")]
+    for runs, steps, message in cases:
+        with pytest.raises(ReportError, match=message) as err:
+            report(runs, tmp_path / "out", snapshot_steps=steps)
+        assert "\n" not in str(err.value)
+    assert not list((tmp_path / "out").glob("*.png")) if (tmp_path / "out").exists() else True
+    assert parse_steps("2, 0,2") == (2, 0)

@@ -1,0 +1,200 @@
+"""``swarm bench reliability``: dec-lct on paper48 over seeds x fault plans, in memory (issue 5).
+
+Every run uses the in-memory transport on the virtual clock (:func:`run.run_memory`), so message delays and
+round deadlines cost no wall time and a run is reproducible. The plans (``PLANS``):
+
+- ``none``: no fault;
+- ``drop10``, ``drop30``: 10 % / 30 % of agent-to-agent messages lost (per receiving host, seeded);
+- ``delay20``: every agent-to-agent message 20 ms late;
+- ``delay50j20``: 50 ms +- 20 ms late (30 ms + uniform [0, 40) ms);
+- ``kill``: robot N // 2 dies at step 100 (the sim freezes it, its core stops and its liveliness token goes);
+- ``partition``: for 30 steps from step 100, robots of the first half of the subgroups cannot hear those of
+  the second half (paper48: magenta + blue | red + green).
+
+The partition is by subgroup, not by x coordinate: the robots move, so a split by (initial) position would be
+an arbitrary cut by step 100, and one through subgroups, which mixes two effects; a split along subgroups keeps
+every subgroup able to talk internally, so what it tests is the global tree across the cut and its repair after
+the heal (subgroup connectivity should hold throughout). With short runs (``--steps`` below 250) the fault step
+and the partition length scale down (``fault_window``).
+
+Per plan the table sums over seeds: collisions, steps with lambda2 = 0 (global, and the smallest subgroup
+lambda2; both over live robots), steps in which some robot used a fallback (tree fallback, half split, a round
+deadline, the slack QP), missing commands, steps recorded of steps run, robots killed and peer losses the
+agents saw, and messages dropped by the fault layer vs by validation. Every number is read from the run's
+``summary.json``. Run directories are kept under ``--out``; one progress line per run goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sim_server.scenario import group_of, load_scenario
+
+from .run import RunOptions, run_memory
+
+PLANS = ("none", "drop10", "drop30", "delay20", "delay50j20", "kill", "partition")
+FAULT_STEP = 100
+PARTITION_STEPS = 30
+DEFAULT_STEPS = 250
+
+
+@dataclass(frozen=True)
+class Plan:
+    name: str
+    description: str
+    changes: dict[str, Any]
+
+
+def fault_window(steps: int) -> tuple[int, int]:
+    """(step of the kill and of the partition's start, partition length) for a run of ``steps`` steps: 100
+    and 30 for 250 steps or more, else scaled so both fit (at 40 % and 20 % of the run, at least 1 step)."""
+    if steps >= DEFAULT_STEPS:
+        return FAULT_STEP, PARTITION_STEPS
+    return max(1, steps * 2 // 5), max(1, steps // 5)
+
+
+def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
+    """The run-option changes of one plan (``PLANS``)."""
+    at, length = fault_window(steps)
+    if name == "none":
+        return Plan(name, "no fault", {})
+    if name == "drop10":
+        return Plan(name, "10 % drops", {"drop": 0.1})
+    if name == "drop30":
+        return Plan(name, "30 % drops", {"drop": 0.3})
+    if name == "delay20":
+        return Plan(name, "20 ms delay", {"delay_ms": 20.0})
+    if name == "delay50j20":
+        return Plan(name, "50 +- 20 ms delay", {"delay_ms": 30.0, "jitter_ms": 40.0})
+    groups = [int(g) for g in group_of(load_scenario(scenario).with_overrides(robots=robots))]
+    n = len(groups)
+    if name == "kill":
+        rid = n // 2
+        return Plan(name, f"robot {rid} killed at step {at}", {"kills": ((rid, at),)})
+    if name == "partition":
+        n_groups = max(groups) + 1
+        first = {g for g in range(n_groups) if g < (n_groups + 1) // 2}
+        a = [r for r in range(n) if groups[r] in first]
+        b = [r for r in range(n) if groups[r] not in first]
+        if not a or not b:
+            raise ValueError(f"partition plan: cannot split {n_groups} subgroup(s) in two")
+        spec = f"{','.join(map(str, a))}|{','.join(map(str, b))}@{at}-{at + length}"
+        return Plan(name, f"subgroups {sorted(first)} cut from the rest, steps {at}-{at + length - 1}",
+                    {"partitions": (spec,)})
+    raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
+
+
+def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequence[str] = PLANS,
+                      out: Path = Path("runs/bench-reliability"), scenario: str = "paper48",
+                      robots: int | None = None, progress: bool = True) -> str:
+    """Run every plan x seed; return the markdown table (``table``)."""
+    base = RunOptions(scenario=scenario, method="dec-lct", robots=robots, steps=steps, progress=False,
+                      transport="memory")
+    made = [make_plan(name, scenario, robots, steps) for name in plans]
+    rows: list[tuple[Plan, dict[str, Any]]] = []
+    for plan in made:
+        for seed in range(seeds):
+            run_dir = out / f"{plan.name}-s{seed}"
+            t0 = time.perf_counter()
+            run_memory(dataclasses.replace(base, seed=seed, out=run_dir, **plan.changes))
+            summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
+            rows.append((plan, summary))
+            if progress:
+                print(f"[bench reliability] {plan.name} seed {seed}: {time.perf_counter() - t0:.0f} s, "
+                      f"{summary['steps_completed']}/{summary['steps_requested']} steps, collisions "
+                      f"{summary['collisions']}, lambda2=0 steps {summary['disconnected_steps_global']}, fault drops "
+                      f"{summary['messages_dropped_by_fault']}", file=sys.stderr, flush=True)
+    return table(rows)
+
+
+COLUMNS = ("plan", "fault", "runs", "steps recorded / run", "collisions", "lambda2=0 steps (global)",
+           "lambda2=0 steps (subgroup)", "tree-fallback steps", "half-split steps", "deadline steps",
+           "slack steps", "missing commands", "robots killed", "peer losses seen", "dropped by fault layer",
+           "dropped by validation")
+
+
+def plan_row(plan: Plan, summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The table row of one plan: sums over its runs' summaries."""
+
+    def total(key: str) -> int:
+        return int(sum(s.get(key) or 0 for s in summaries))
+
+    def fallback(key: str) -> int:
+        return int(sum((s.get("fallback_steps") or {}).get(key, 0) for s in summaries))
+
+    return {
+        "plan": plan.name, "fault": plan.description, "runs": len(summaries),
+        "steps recorded / run": f"{total('steps_completed')}/{total('steps_requested')}",
+        "collisions": total("collisions"),
+        "lambda2=0 steps (global)": total("disconnected_steps_global"),
+        "lambda2=0 steps (subgroup)": total("disconnected_steps_subgroup"),
+        "tree-fallback steps": fallback("tree_fallback"), "half-split steps": fallback("half_split_partners"),
+        "deadline steps": fallback("timeouts"), "slack steps": total("infeasible_steps"),
+        "missing commands": total("missing_commands"),
+        "robots killed": int(sum(len(s.get("killed_robots") or ()) for s in summaries)),
+        "peer losses seen": total("peers_lost"),
+        "dropped by fault layer": total("messages_dropped_by_fault"),
+        "dropped by validation": total("bad_messages_dropped"),
+    }
+
+
+def table(rows: Sequence[tuple[Plan, dict[str, Any]]]) -> str:
+    """Markdown: one row per plan (in first-seen order), sums over its seeds."""
+    order: list[Plan] = []
+    for plan, _ in rows:
+        if plan not in order:
+            order.append(plan)
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for plan in order:
+        row = plan_row(plan, [s for p, s in rows if p == plan])
+        lines.append("| " + " | ".join(str(row[c]) for c in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def parse_plans(spec: str) -> tuple[str, ...]:
+    """``"none,drop10"`` -> the plan names, checked against ``PLANS`` (``all``: every plan)."""
+    names = PLANS if spec.strip() == "all" else tuple(p.strip() for p in spec.split(",") if p.strip())
+    unknown = [p for p in names if p not in PLANS]
+    if unknown or not names:
+        raise ValueError(f"--plans: unknown {unknown or spec!r}; choose from {', '.join(PLANS)}")
+    return names
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per plan (default 3)")
+    ap.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"steps per run (default {DEFAULT_STEPS})")
+    ap.add_argument("--plans", default="all", help=f"comma list of {','.join(PLANS)} (default all)")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench-reliability"), help="where the run dirs go")
+    ap.add_argument("--robots", type=int, default=None, help="fewer robots (a smoke run)")
+    ap.add_argument("--scenario", default="paper48")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="swarm bench reliability", description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    a = ap.parse_args(argv)
+    try:
+        plans = parse_plans(a.plans)
+    except ValueError as exc:
+        print(f"swarm bench reliability: error: {exc}", file=sys.stderr)
+        return 2
+    if a.seeds < 1 or a.steps < 1:
+        print("swarm bench reliability: error: --seeds and --steps must be >= 1", file=sys.stderr)
+        return 2
+    for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # faults make them chatty: the
+        logging.getLogger(name).setLevel(logging.ERROR)  # summaries count what they would say
+    print(bench_reliability(a.seeds, a.steps, plans, a.out, a.scenario, a.robots))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

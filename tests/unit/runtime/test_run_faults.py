@@ -1,0 +1,124 @@
+"""In-memory runs with faults: per-reason drop counters from the host to summary.json, kills, partitions."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sim_server.recording import read_steps
+from swarm_agents.core.agent import CommandOut
+from swarm_agents.runtime import wire as conv
+from swarm_agents.runtime.host import DROP_DIAG_PREFIX, AgentHost
+from swarm_agents.runtime.run import (
+    RunError,
+    RunOptions,
+    agent_drops_by_reason,
+    host_layout,
+    load,
+    make_cores,
+    run_memory,
+)
+from swarm_agents.runtime.sim_node import agent_counters
+from swarm_agents.runtime.vclock import run_virtual
+from transport import codec, keyexpr
+from transport import messages as wire
+from transport.base import Sample
+from transport.fault import FaultPlan, Partition
+from transport.memory import MemoryBus, MemoryTransport
+
+NS = "swarm/run-faults"
+
+
+def test_host_reports_its_drops_per_reason_in_a_valid_command_diag() -> None:
+    async def go() -> dict[str, float]:
+        p = load(RunOptions(scenario="small8", steps=3))
+        host = AgentHost(make_cores(p, [0, 1]), MemoryTransport(MemoryBus()), NS)
+        host._route("beacon", Sample(keyexpr.beacon(NS, 3), b"\xc1"))  # not msgpack
+        host._route("beacon", Sample(f"{NS}/agent/x/beacon", b"\x80"))  # a key naming no robot
+        host._route("tree", Sample(keyexpr.tree(NS, 3), b"\x80"))  # an empty map: no version
+        eff = CommandOut(0, np.zeros(2), np.zeros(2), {"admm_iterations": 1.0})
+        diag = dict(host._with_host_diag(0, eff).diag)
+        other = dict(host._with_host_diag(1, eff).diag)
+        conv.command_to_wire(0, host._with_host_diag(0, eff), ())  # the wire message accepts the keys
+        assert not any(k.startswith(DROP_DIAG_PREFIX) for k in other)  # only the host's lead robot reports
+        return diag
+
+    diag = asyncio.run(go())
+    assert diag["host_bad_dropped"] == 3.0
+    assert {k: v for k, v in diag.items() if k.startswith(DROP_DIAG_PREFIX)} == {
+        "host_drop_bad_key": 1.0, "host_drop_bad_version": 1.0, "host_drop_not_msgpack": 1.0}
+
+
+def test_agent_counters_sum_the_latest_per_reason_value_of_each_robot() -> None:
+    recs: Any = [SimpleNamespace(diags={0: {"host_bad_dropped": 2.0, "host_drop_not_msgpack": 2.0},
+                                        4: {"host_bad_dropped": 1.0, "host_drop_too_large": 1.0}}),
+                 SimpleNamespace(diags={0: {"host_bad_dropped": 5.0, "host_drop_not_msgpack": 4.0,
+                                            "host_drop_bad_key": 1.0}})]
+    assert agent_drops_by_reason(recs) == {"bad_key": 1, "not_msgpack": 4, "too_large": 1}
+    c = agent_counters(recs)
+    assert c["host_bad_dropped"] == 6 and c["host_published"] == 0
+    assert c["host_drop_not_msgpack"] == 4 and c["host_drop_too_large"] == 1
+
+
+def test_host_layout_puts_each_partition_side_on_its_own_host() -> None:
+    assert host_layout(4, FaultPlan()) == [([0, 1, 2, 3], None)]
+    plan = FaultPlan(partitions=(Partition.parse("0,2|1@5-9"),))
+    assert host_layout(4, plan) == [([0, 2], 0), ([1], 1), ([3], 3)]  # 3 is in no group: a host of its own
+    two = FaultPlan(partitions=(Partition.parse("0,1|2,3@0-5"), Partition.parse("0,2|1,3@5-9")))
+    assert [rids for rids, _ in host_layout(4, two)] == [[0], [1], [2], [3]]
+
+
+@pytest.mark.parametrize(("changes", "match"), [
+    ({"kills": ((8, 1),)}, "no robot 8"), ({"kills": ((1, 99),)}, "step must lie"),
+    ({"partitions": ("0|9@1-2",)}, "do not exist"), ({"partitions": ("0,1@x",)}, "fault options"),
+])
+def test_bad_kills_and_partitions_are_run_errors(changes: dict[str, Any], match: str) -> None:
+    with pytest.raises(RunError, match=match):
+        load(RunOptions(scenario="small8", steps=10, **changes))
+
+
+def test_a_killed_robot_is_frozen_and_lost_and_a_partition_drops_across_the_cut(tmp_path: Path) -> None:
+    s = run_memory(RunOptions(scenario="small8", steps=8, out=tmp_path / "k", progress=False, kills=((3, 4),)))
+    assert s["steps_completed"] == 8 and s["killed_robots"] == [3] and s["peers_lost"] == 1
+    assert s["missing_commands"] == 0 and s["kills"] == [[3, 4]]
+    truth = {int(r["step"]): np.asarray(r["truth"]) for r in read_steps(tmp_path / "k")}
+    assert all(np.array_equal(truth[k][3], truth[3][3]) for k in range(4, 8))  # frozen from step 4 on
+    assert not np.array_equal(truth[7][2], truth[3][2])  # the others move on
+    p = run_memory(RunOptions(scenario="small8", steps=8, out=tmp_path / "p", progress=False,
+                              partitions=("0,1,2,3|4,5,6,7@2-5",)))
+    assert p["steps_completed"] == 8 and p["agent_hosts"] == 2 and p["messages_dropped_by_fault"] > 0
+    assert p["faults"]["partitions"] == ["0,1,2,3|4,5,6,7@2-5"]
+    assert json.loads((tmp_path / "p" / "summary.json").read_text())["bad_messages_by_reason"] == {}
+
+
+def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked() -> None:
+    async def go() -> tuple[list[int], int, int]:
+        p = load(RunOptions(scenario="small8", steps=3))
+        host = AgentHost(make_cores(p, [0]), MemoryTransport(MemoryBus()), NS, resync_after_s=2.0)
+        steps: list[int] = []
+
+        async def give(step: int) -> None:
+            obs = wire.Observation(0, step, np.zeros(2), np.eye(2) * 1e-3, np.ones(2), 8, tuple(range(8)))
+            host._route("obs", Sample(keyexpr.obs(NS, 0), codec.encode(obs)))
+            host._route("links", Sample(keyexpr.links(NS, 0), codec.encode(wire.Links(0, step, (1,)))))
+            await host._flush()
+            state = host.cores[0].s
+            steps.append(-1 if state is None else state.step)
+
+        await give(0)
+        await asyncio.sleep(0.5)
+        await give(10)  # far ahead while the robot is being fed: dropped (a spoofed future step)
+        await asyncio.sleep(2.5)  # nothing for 2.5 s: the robot was cut off
+        await give(10)  # the sim's current step: the robot jumps there (obs and links)
+        await give(3)  # never back
+        return steps, host.drops.by_reason["stale_step"], host.stats.resyncs
+
+    steps, stale, resyncs = run_virtual(go())
+    assert steps == [0, 0, 10, 10]
+    assert stale == 2 + 2 and resyncs == 1  # obs + links of step 10 early, then of step 3
