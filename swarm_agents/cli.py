@@ -11,6 +11,10 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from swarm_agents.runtime.node import NetOptions
 
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # BLAS threads oversubscribe 2 cores badly (set before numpy loads)
@@ -38,6 +42,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
+    p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
     p.add_argument("--kill", action="append", default=[], metavar="ID@STEP",
                    help="robot ID dies just before step STEP, repeatable (zenoh: SIGKILL of the agent process "
                    "holding it, with every robot that process holds; memory: its core stops); the sim freezes it "
@@ -119,11 +124,16 @@ def _add_net_args(p: argparse.ArgumentParser, mode: bool = True) -> None:
                    "the options above are set over it")
 
 
+PARTITION_HELP = ("cut agent-to-agent traffic between groups of robots during steps START..END-1, e.g. "
+                  "0,1,2|3,4,5@100-130 (repeatable; robots in no group are not cut)")
+
+
 def _add_fault_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="agent-to-agent message drop probability")
     p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
+    p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
 
 
 def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -156,6 +166,14 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                             description="A Zenoh router until Ctrl-C or SIGTERM. Sims, agents and dashboards "
                             "connect to it with --connect (as --mode client or peer).")
     _add_net_args(router, mode=False)
+    faults = sub.add_parser("faults", help="change the agents' message faults of a running swarm",
+                            description="Publish a fault plan on <ns>/ctl/faults: every agent's fault layer takes "
+                            "it for the messages it receives from then on. The plan replaces the one in force "
+                            "(options left out are off); --clear switches faults off. Join the swarm with the "
+                            "namespace and an endpoint from its run.json.")
+    _add_net_args(faults)
+    _add_fault_args(faults)
+    faults.add_argument("--clear", action="store_true", help="no faults (the other fault options must be unset)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -215,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(args)
         if args.cmd == "demo":
             return _cmd_demo(args)
-        if args.cmd in ("sim", "agent", "planner", "router"):
+        if args.cmd in ("sim", "agent", "planner", "router", "faults"):
             return _cmd_role(args)
         if args.cmd in ("dashboard", "replay"):
             from swarm_agents.dashboard import commands as dashboard_commands
@@ -259,7 +277,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                           jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
                           progress=not args.quiet, round_timeout_ms=round_timeout_ms,
                           control_overrides=_control(args.control), realtime_hz=args.realtime,
-                          step_deadline_s=args.step_deadline_s, kills=kills)
+                          step_deadline_s=args.step_deadline_s, kills=kills, partitions=tuple(args.partition))
         if args.transport == "memory":
             summary = run_memory(opts)
         else:
@@ -332,6 +350,8 @@ def _run_role(args: argparse.Namespace) -> int:
         raise RunError(f"--namespace: {exc}") from None
     net = NetOptions(mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
                      lease_ms=args.lease_ms, connect_wait_s=args.connect_wait_s, config_file=args.config)
+    if args.cmd == "faults":
+        return _faults(args, net)
     common = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                         seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
                         transport="zenoh", round_timeout_ms=args.round_timeout_ms,
@@ -353,12 +373,33 @@ def _run_role(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.agent_node import run_agent_node
 
         opts = dataclasses.replace(common, drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
-                                   duplicate=args.duplicate)
+                                   duplicate=args.duplicate, partitions=tuple(args.partition))
         ids = (args.id,) if args.id is not None else parse_ids(args.ids)
         return run_main(run_agent_node(opts, ids, net, args.namespace), "agent")
     from swarm_agents.runtime.agent_node import run_planner_node
 
     return run_main(run_planner_node(common, net, args.namespace), "planner")
+
+
+def _faults(args: argparse.Namespace, net: NetOptions) -> int:
+    from swarm_agents.runtime.ctl import run_faults_command
+    from swarm_agents.runtime.node import run_main
+    from swarm_agents.runtime.run import RunError
+    from transport.fault import FaultPlan, Partition
+
+    given = args.drop or args.delay_ms or args.jitter_ms or args.duplicate or args.partition
+    if args.clear and given:
+        raise RunError("--clear: leave out the other fault options (the plan it sends is empty)")
+    if not args.clear and not given:
+        raise RunError("no fault given: pass --drop/--delay-ms/--jitter-ms/--duplicate/--partition, or --clear")
+    if not net.connect:
+        raise RunError("--connect: give the swarm's endpoint (see the run's run.json)")
+    try:
+        plan = FaultPlan(drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate,
+                         partitions=tuple(Partition.parse(sp) for sp in args.partition))
+    except ValueError as exc:
+        raise RunError(f"fault options: {exc}") from None
+    return run_main(run_faults_command(net, args.namespace, plan), "faults")
 
 
 def _one_line(s: dict[str, object]) -> str:

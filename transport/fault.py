@@ -433,8 +433,8 @@ class FaultyTransport:
         salt = outer.keyexpr
         try:
             async for sample in inner_sub:
-                if not self._applies_to(sample.key):
-                    outer.deliver(sample)
+                if self._decider.plan.is_noop or not self._applies_to(sample.key):
+                    outer.deliver(sample)  # no plan in force: no step peeking, no hashing
                     continue
                 decision = self._decider.decide(
                     sample.key,

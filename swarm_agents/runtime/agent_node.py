@@ -22,10 +22,11 @@ from typing import Any
 
 from transport import codec, keyexpr
 from transport import messages as wire
-from transport.base import Subscription, Token, Transport
+from transport.base import Subscription, Token
 from transport.fault import FaultyTransport
 from transport.keyexpr import is_agent_to_agent
 
+from .ctl import FAULTS, follow_faults
 from .host import AgentHost
 from .node import NetOptions, format_ids, open_zenoh
 from .planner_node import PlannerNode
@@ -54,14 +55,22 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     bad = [i for i in ids if i >= n]
     if not ids or bad:
         raise RunError(f"--ids: robots {bad or 'none'} do not exist (the scenario has robots 0-{n - 1})")
+    sides = {tuple(next((i for i, g in enumerate(part.groups) if r in g), -1) for part in p.faults.partitions)
+             for r in ids}
+    if len(sides) > 1:
+        raise RunError(f"--partition: robots {format_ids(ids)} of one process lie on different sides of a partition "
+                       "(a process's fault layer cuts traffic for one side): split them over processes")
     zt = await open_zenoh(net)
     host: AgentHost | None = None
+    follower: asyncio.Task[None] | None = None
     try:
         stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
-        node_t: Transport = zt
-        if not p.faults.is_noop:
-            node_t = FaultyTransport(zt, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent)
+        # always a fault layer (a pass-through while the plan is empty), so <ns>/ctl/faults can switch faults on
+        node_t = FaultyTransport(zt, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent,
+                                 receiver_rid=ids[0])
+        faults_sub = await zt.subscribe(keyexpr.ctl(ns, FAULTS))
         host = AgentHost(make_cores(p, list(ids)), node_t, ns)
+        follower = asyncio.create_task(follow_faults(faults_sub, node_t, host.drops))
         await host.start()  # subscriptions first, liveliness tokens last
         print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
               file=sys.stderr, flush=True)
@@ -69,6 +78,8 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         await _serve_until_stop(worker, stop_sub, lambda: _all_done(host, p.steps), linger_s, host.stop)
         return 0
     finally:
+        if follower is not None:
+            follower.cancel()
         if host is not None:
             host.stop()
             await host.close()

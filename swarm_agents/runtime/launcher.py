@@ -50,11 +50,12 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Literal
 
+from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace, validate_namespace
 from transport.zenoh_transport import ZenohSettings
 
 from .node import CHILD_ENV, format_ids, set_parent_death_signal
-from .run import RunError, RunOptions, prepare
+from .run import RunError, RunOptions, host_layout, prepare
 
 Topology = Literal["router", "peer"]
 DEFAULT_TOPOLOGY: Topology = "router"
@@ -280,6 +281,15 @@ def chunks(n_robots: int, per_process: int) -> list[tuple[int, ...]]:
     return [tuple(range(i, min(i + per_process, n_robots))) for i in range(0, n_robots, per_process)]
 
 
+def side_chunks(n_robots: int, per_process: int, faults: FaultPlan) -> list[tuple[int, ...]]:
+    """:func:`chunks` within each side of the partitions: a process's fault layer decides partitions for one
+    receiver, so all the robots of a process must be on the same side of every partition."""
+    out: list[tuple[int, ...]] = []
+    for rids, _ in host_layout(n_robots, faults):
+        out += [tuple(rids[i:i + per_process]) for i in range(0, len(rids), per_process)]
+    return sorted(out)
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that was free a moment ago on ``host``."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -323,8 +333,11 @@ def experiment_argv(opts: RunOptions) -> list[str]:
 
 
 def fault_argv(opts: RunOptions) -> list[str]:
-    return ["--drop", repr(opts.drop), "--delay-ms", repr(opts.delay_ms), "--jitter-ms", repr(opts.jitter_ms),
-            "--duplicate", repr(opts.duplicate)]
+    out = ["--drop", repr(opts.drop), "--delay-ms", repr(opts.delay_ms), "--jitter-ms", repr(opts.jitter_ms),
+           "--duplicate", repr(opts.duplicate)]
+    for spec in opts.partitions:
+        out += ["--partition", spec]
+    return out
 
 
 @dataclass
@@ -427,7 +440,7 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     ns = launch.namespace or fresh_namespace()
     entry = launch.listen or (f"tcp/127.0.0.1:{free_port()}",)
     per = launch.agents_per_process or auto_agents_per_process(n)
-    groups = chunks(n, per) if opts.method == "dec-lct" else []
+    groups = side_chunks(n, per, p.faults) if opts.method == "dec-lct" else []
     faults = FaultSchedule.plan(kills, launch.pauses, groups, p.steps, p.out) if kills or launch.pauses else None
     common = ["--namespace", ns, "--lease-ms", str(launch.lease_ms)]
     if launch.topology == "router":
