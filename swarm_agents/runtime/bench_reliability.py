@@ -15,7 +15,8 @@ The partition is by subgroup, not by x coordinate: the robots move, so a split b
 an arbitrary cut by step 100, and one through subgroups, which mixes two effects; a split along subgroups keeps
 every subgroup able to talk internally, so what it tests is the global tree across the cut and its repair after
 the heal (subgroup connectivity should hold throughout). With short runs (``--steps`` below 250) the fault step
-and the partition length scale down (``fault_window``).
+and the partition length scale down (``fault_window``). Every plan runs with the same per-round deadline
+(``ROUND_TIMEOUT_MS``).
 
 Per plan the table sums over seeds: collisions, steps with lambda2 = 0 (global, and the smallest subgroup
 lambda2; both over live robots), steps in which some robot used a fallback (tree fallback, half split, a round
@@ -42,6 +43,10 @@ from sim_server.scenario import group_of, load_scenario
 from .run import RunOptions, run_memory
 
 PLANS = ("none", "drop10", "drop30", "delay20", "delay50j20", "kill", "partition")
+ROUND_TIMEOUT_MS = 150.0
+"""Every plan's per-round deadline: twice the longest delay of any plan (70 ms), so a late message is waited
+for and a lost one costs 150 ms. With the memory default (2 s), 40 ADMM rounds that each lose a message would
+outlast the 60 s step deadline and the sim would apply u = 0 (what a first run of this bench showed)."""
 FAULT_STEP = 100
 PARTITION_STEPS = 30
 DEFAULT_STEPS = 250
@@ -98,7 +103,7 @@ def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequenc
                       robots: int | None = None, progress: bool = True) -> str:
     """Run every plan x seed; return the markdown table (``table``)."""
     base = RunOptions(scenario=scenario, method="dec-lct", robots=robots, steps=steps, progress=False,
-                      transport="memory")
+                      transport="memory", round_timeout_ms=ROUND_TIMEOUT_MS)
     made = [make_plan(name, scenario, robots, steps) for name in plans]
     rows: list[tuple[Plan, dict[str, Any]]] = []
     for plan in made:

@@ -26,10 +26,13 @@ CONFIGS = (("raw", "paper48"), ("kalman", "paper48-kf"))
 Job = tuple[str, str, int]  # (scenario, method, seed)
 
 
-def _run_one(job: Job, steps: int | None, out: Path) -> dict[str, Any]:
+def _run_one(job: Job, steps: int | None, out: Path) -> tuple[dict[str, Any], float]:
+    """Run one configuration; return its summary and the wall seconds it took."""
     scenario, method, seed = job
-    return run_memory(RunOptions(scenario=scenario, method=method, seed=seed, steps=steps, progress=False,
-                                 out=_run_dir(out, job), transport="memory"))
+    t0 = time.perf_counter()
+    s = run_memory(RunOptions(scenario=scenario, method=method, seed=seed, steps=steps, progress=False,
+                              out=_run_dir(out, job), transport="memory"))
+    return s, time.perf_counter() - t0
 
 
 def _run_dir(out: Path, job: Job) -> Path:
@@ -75,15 +78,13 @@ def bench_safety(seeds: int = 10, methods: tuple[str, ...] = ("dec-lct", "mccst"
 
     if workers <= 1:
         for job in todo:
-            t0 = time.perf_counter()
-            report(job, _run_one(job, steps, out), time.perf_counter() - t0)
+            report(job, *_run_one(job, steps, out))
     else:
         os.environ.update({k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
         with concurrent.futures.ProcessPoolExecutor(workers) as pool:
-            started = {pool.submit(_run_one, job, steps, out): (job, time.perf_counter()) for job in todo}
+            started = {pool.submit(_run_one, job, steps, out): job for job in todo}
             for fut in concurrent.futures.as_completed(started):
-                job, t0 = started[fut]
-                report(job, fut.result(), time.perf_counter() - t0)
+                report(started[fut], *fut.result())
     return table([rows[j] for j in jobs])
 
 
