@@ -48,9 +48,10 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    "holding it, with every robot that process holds; memory: its core stops); the sim freezes it "
                    "where it stopped and the others go on without it")
     p.add_argument("--round-timeout-ms", type=float, default=None,
-                   help="per-round deadline after which an agent proceeds with what arrived (default 2000 in "
-                   "memory, 30000 over Zenoh in lockstep so a slow machine never changes the result, a quarter "
-                   "of the period with --realtime)")
+                   help="per-round deadline after which an agent proceeds with what arrived (default: 2000 in "
+                   "memory, 30000 over Zenoh in lockstep so a slow machine never changes the result; with "
+                   "message faults twice the longest delay (memory: >= 50, Zenoh: + 300, >= 500); a quarter of "
+                   "the period with --realtime)")
     p.add_argument("--figures", action="store_true", help="render Fig. 2 snapshots and Fig. 3 plots into figures/")
     p.add_argument("--dashboard", action="store_true",
                    help="serve the live dashboard (`swarm dashboard RUN_DIR`) for the length of the run; zenoh only")
@@ -261,9 +262,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         round_timeout_ms = args.round_timeout_ms
         if round_timeout_ms is None:
-            round_timeout_ms = 2000.0 if args.transport == "memory" else 30000.0
-            if args.realtime is not None and args.realtime > 0:
-                round_timeout_ms = 250.0 / args.realtime
+            round_timeout_ms = default_round_timeout_ms(args)
         kills = tuple(parse_kill(k) for k in args.kill)
         pauses = tuple(parse_pause(x) for x in args.pause)
         if pauses and args.transport == "memory":
@@ -302,6 +301,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return exc.code
     print(_one_line(summary))
     return 0
+
+
+def default_round_timeout_ms(args: argparse.Namespace) -> float:
+    """The per-round deadline when ``--round-timeout-ms`` is not given.
+
+    Lockstep without message faults: long (2 s in memory, 30 s over Zenoh), so that a slow machine never
+    changes the result. With message faults a lost message is waited for until the deadline, round after
+    round, so the deadline is what a late message needs: twice the longest delay (in memory, at least 50 ms of
+    virtual time; over Zenoh 300 ms more for scheduling, at least 500 ms). With ``--realtime HZ``: a quarter
+    of the period."""
+    if args.realtime is not None and args.realtime > 0:
+        return 250.0 / float(args.realtime)
+    faulty = args.drop > 0 or args.delay_ms > 0 or args.jitter_ms > 0 or args.partition
+    if not faulty:
+        return 2000.0 if args.transport == "memory" else 30000.0
+    late_ms = 2.0 * (float(args.delay_ms) + float(args.jitter_ms))
+    return max(50.0, late_ms) if args.transport == "memory" else max(500.0, late_ms + 300.0)
 
 
 def _control(items: Sequence[str]) -> tuple[tuple[str, object], ...]:

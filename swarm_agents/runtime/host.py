@@ -13,8 +13,8 @@ not hijack a robot), except to rejoin: a robot that has accepted no observation 
 that step's other message is accepted too. Nothing ever rewinds a robot's step. Invalid input is counted per
 reason and dropped, never passed on. Deadlines requested by a core (``WakeAt``) are served from the loop
 clock. A robot whose liveliness token has been gone for ``peer_lost_grace_s`` is reported to every local
-core as :class:`PeerLost`. When a core completes a round it is stepped again at once with no new input, so
-that next-round messages that were already buffered are used without waiting for another event.
+core as :class:`PeerLost`. Each message is unpacked once: its step decides whether any local robot wants it
+before it is validated.
 
 Timing diagnostics (shell-side, never in the core): per robot and step the wall time spent in each phase
 (``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the CPU time spent inside
@@ -55,6 +55,8 @@ from . import wire as conv
 log = logging.getLogger("swarm_agents.host")
 
 _KINDS = ("obs", "links", "beacon", "tree", "admm")
+_EXPECTED: dict[str, type[wire.Message]] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
+                                             "tree": wire.TreeMsg, "admm": wire.AdmmMsg}
 _STEP_WINDOW = 2  # accept messages up to this many steps ahead of a robot's current step
 _CLOCK_SLACK_NS = 1_000  # deadlines within 1 us of now count as reached (float clock rounding)
 _CLOCK_SLACK_S = 2e-6
@@ -261,17 +263,15 @@ class AgentHost:
         if rid is None:
             self.drops.drop(sample.key, "bad_key")
             return
-        if kind in ("obs", "links"):
-            if rid not in self.cores:
-                return  # another process's robot: not even decoded
-        else:
-            step = codec.peek_step(sample.payload)
-            if step is not None and not self._wanted(rid, step):
-                return  # no robot here is in range of the sender (or it is too old): skip the full decode
-        expected: type[wire.Message] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
-                                        "tree": wire.TreeMsg, "admm": wire.AdmmMsg}[kind]
+        if kind in ("obs", "links") and rid not in self.cores:
+            return  # another process's robot: not even decoded
         try:
-            msg = codec.decode(sample.payload, expected, key_rid=rid)
+            envelope = codec.unpack(sample.payload)
+            if kind not in ("obs", "links"):
+                step = codec.wire_step(envelope)
+                if step is not None and not self._wanted(rid, step):
+                    return  # no robot here is in range of the sender (or it is too old): skip the validation
+            msg = codec.decode_wire(envelope, _EXPECTED[kind], key_rid=rid)
         except codec.DecodeError as exc:
             self.drops.drop(sample.key, exc.reason, str(exc))
             return
@@ -373,13 +373,7 @@ class AgentHost:
         """Step one core, accounting its compute time and phase changes (timing diagnostics)."""
         c = self.cores[rid]
         t0, cpu0 = time.perf_counter(), time.thread_time()
-        effects = last = c.handle_many(events, now_ns)
-        # A round that just completed may find the next round's messages already buffered (a fast neighbour
-        # sent them before our last missing message of this round came): advance again until no new round
-        # starts, or the robot would sit on complete input until its deadline.
-        while any(isinstance(e, core.Publish) and e.kind in ("tree", "admm") for e in last):
-            last = c.handle_many((), now_ns)
-            effects = effects + last
+        effects = c.handle_many(events, now_ns)  # runs every round the batch completes (AgentCore._advance)
         cpu1 = time.thread_time()
         step = -1 if c.s is None else c.s.step
         clock = self._clocks[rid]
