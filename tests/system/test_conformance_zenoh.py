@@ -4,11 +4,11 @@ scouting off), plus the Zenoh-specific parts: settings, config, router mode."""
 from __future__ import annotations
 
 import asyncio
-import socket
 from pathlib import Path
 
 import pytest
 
+from swarm_agents.runtime.launcher import free_port
 from transport import keyexpr as kx
 from transport.base import QoS, Transport
 from transport.testing import CHECKS, FAULT_CHECKS, Check, await_route, receive
@@ -16,12 +16,6 @@ from transport.zenoh_transport import ZenohSettings, ZenohTransport, open_router
 
 pytestmark = pytest.mark.system
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 def endpoint(port: int) -> str:

@@ -20,6 +20,7 @@ from swarm_agents.dashboard.foxglove_bridge import FoxgloveBridge, FoxgloveUnava
 from swarm_agents.dashboard.scene import SceneInfo, scene_from_scenario
 from swarm_agents.dashboard.service import Dashboard
 from swarm_agents.dashboard.web import WebSettings
+from swarm_agents.runtime.launcher import free_port
 from transport import codec, keyexpr
 from transport.base import QoS
 from transport.memory import MemoryBus, MemoryTransport
@@ -31,12 +32,6 @@ pytestmark = pytest.mark.system
 NS = "swarm/run-foxglove1"
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 class WsClient:

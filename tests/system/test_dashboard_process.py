@@ -14,15 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from swarm_agents.runtime.launcher import free_port
+
 pytestmark = pytest.mark.system
 ROOT = Path(__file__).resolve().parents[2]
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 @pytest.fixture

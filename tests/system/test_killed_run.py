@@ -23,7 +23,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -33,34 +32,13 @@ import pytest
 
 from sim_server.recording import read_recording
 from sim_server.rundir import CSV_COLUMNS
+from swarm_agents.runtime.launcher import free_port
+from swarm_agents.runtime.processes import processes_with
 
 pytestmark = pytest.mark.system
 ROOT = Path(__file__).resolve().parents[2]
 ROWS_BEFORE_KILL = 20
 EXIT_WAIT_S = 20.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
-def processes_with(text: str) -> dict[int, str]:
-    """Live (not zombie) processes whose command line contains ``text``: pid -> command line."""
-    found: dict[int, str] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().rpartition(")")[2].split()[0]
-        except OSError:
-            continue  # exited meanwhile
-        if text in cmdline and state != "Z":
-            found[int(entry.name)] = cmdline
-    return found
 
 
 def csv_rows(path: Path) -> list[list[str]]:

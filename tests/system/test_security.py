@@ -19,7 +19,6 @@ import asyncio
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import AsyncIterator
@@ -28,6 +27,7 @@ from pathlib import Path
 
 import pytest
 
+from swarm_agents.runtime.launcher import free_port
 from transport import keyexpr
 from transport.base import LivelinessSubscription, Subscription, TransportError
 from transport.zenoh_transport import ZenohRouter, ZenohSettings, ZenohTransport, open_router
@@ -39,12 +39,6 @@ NS = "swarm/secure"  # the namespace router-acl.json5 is written for
 USERS = {"sim": "sim-secret", "dashboard": "dash-secret", **{f"robot{i}": f"robot{i}-secret" for i in range(8)}}
 WAIT_S = 10.0
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 def deploy_copy(name: str, out: Path, replace: dict[str, str]) -> str:

@@ -21,7 +21,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -33,6 +32,8 @@ import pytest
 from mcap.reader import make_reader
 
 from sim_server.recording import read_steps
+from swarm_agents.runtime.launcher import free_port
+from swarm_agents.runtime.processes import processes_with, wait_gone
 from transport.keyexpr import fresh_namespace
 
 pytestmark = pytest.mark.system
@@ -43,36 +44,6 @@ STEPS_48 = 60
 METRIC_COLUMNS = ("safety_margin", "robot_margin", "obstacle_margin", "lambda2", "lambda2_min_subgroup",
                   "perturbation", "task_distance", "tree_edges", "infeasible_robots", "admm_iterations_max",
                   "messages_dropped")  # every column but the wall time
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
-def processes_with(text: str) -> dict[int, str]:
-    """Live (not zombie) processes other than this one whose command line contains ``text``."""
-    found: dict[int, str] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().rpartition(")")[2].split()[0]
-        except OSError:
-            continue
-        if text in cmdline and state != "Z":
-            found[int(entry.name)] = cmdline
-    return found
-
-
-def wait_gone(marker: str, timeout_s: float) -> dict[int, str]:
-    deadline = time.monotonic() + timeout_s
-    while (left := processes_with(marker)) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    return left
 
 
 @contextlib.contextmanager
