@@ -192,8 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--snapshot-steps", default=None, metavar="K,K,...",
                      help="also render each run's Fig. 2 snapshot at these steps (from its recording.mcap), "
                      "e.g. 0,100,249")
-    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, runtime, safety, reliability")
-    bench.add_argument("what", choices=("core", "admm", "tree", "runtime", "safety", "reliability"),
+    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, wire, runtime, safety, reliability")
+    bench.add_argument("what", choices=("core", "admm", "tree", "wire", "runtime", "safety", "reliability"),
                        help="which benchmark")
     bench.add_argument("--seeds", type=int, default=None,
                        help="safety, reliability: seeds per configuration (default 10, 3)")
@@ -449,6 +449,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.bench_admm import bench_admm
 
         print(bench_admm(sizes=(48, 200) if args.quick else (48, 200, 500)))
+    elif args.what == "wire":
+        from swarm_agents.runtime.bench_wire import bench_wire
+
+        print(bench_wire(batch=100 if args.quick else 400))
     elif args.what == "safety":
         from swarm_agents.runtime.bench_safety import bench_safety
 
