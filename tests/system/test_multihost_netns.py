@@ -12,12 +12,11 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import secrets
-import signal
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,77 +26,33 @@ ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 ADDR_A, ADDR_B = "10.77.0.1", "10.77.0.2"
 STEPS = 20
+VethPair = Callable[[str, str], contextlib.AbstractContextManager[tuple[str, str]]]
 
 
-def ip(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+def test_agents_on_two_hosts_run_the_swarm_over_the_veth_link(veth_pair: VethPair, netns_processes: Any,
+                                                              tmp_path: Path) -> None:
+    with veth_pair(ADDR_A, ADDR_B) as (ns_a, ns_b):
+        try:
+            _run_on_two_hosts(ns_a, ns_b, netns_processes.start, tmp_path)
+        finally:
+            netns_processes.kill()  # before the namespaces go
 
 
-@pytest.fixture
-def two_hosts() -> Iterator[tuple[str, str]]:
-    tag = secrets.token_hex(3)
-    ns_a, ns_b, veth_a, veth_b = f"swt-a{tag}", f"swt-b{tag}", f"swa{tag}", f"swb{tag}"
-    made: list[str] = []
-    try:
-        first = ip("netns", "add", ns_a)
-        if first.returncode != 0:
-            pytest.skip(f"cannot create network namespaces here (`ip netns add` failed: {first.stderr.strip()})")
-        made.append(ns_a)
-        for cmd in (["netns", "add", ns_b], ["link", "add", veth_a, "type", "veth", "peer", "name", veth_b],
-                    ["link", "set", veth_a, "netns", ns_a], ["link", "set", veth_b, "netns", ns_b],
-                    ["-n", ns_a, "addr", "add", f"{ADDR_A}/24", "dev", veth_a],
-                    ["-n", ns_b, "addr", "add", f"{ADDR_B}/24", "dev", veth_b],
-                    ["-n", ns_a, "link", "set", veth_a, "up"], ["-n", ns_b, "link", "set", veth_b, "up"],
-                    ["-n", ns_a, "link", "set", "lo", "up"], ["-n", ns_b, "link", "set", "lo", "up"]):
-            done = ip(*cmd)
-            assert done.returncode == 0, f"ip {' '.join(cmd)}: {done.stderr}"
-            if cmd[:2] == ["netns", "add"]:
-                made.append(cmd[2])
-        yield ns_a, ns_b
-    finally:
-        for ns in made:  # removes the veth pair with it
-            ip("netns", "del", ns)
-
-
-@contextlib.contextmanager
-def processes() -> Iterator[list[subprocess.Popen[bytes]]]:
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        yield procs
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-            p.wait(10)
-
-
-def start(procs: list[subprocess.Popen[bytes]], netns: str, log: Path, *args: str) -> subprocess.Popen[bytes]:
-    fh = open(log, "wb")  # noqa: SIM115 (owned by the process for its lifetime)
-    p = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-m", "swarm_agents.cli", *args], cwd=ROOT,
-                         env=ENV, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
-    fh.close()
-    procs.append(p)
-    return p
-
-
-def test_agents_on_two_hosts_run_the_swarm_over_the_veth_link(two_hosts: tuple[str, str], tmp_path: Path) -> None:
-    ns_a, ns_b = two_hosts
+def _run_on_two_hosts(ns_a: str, ns_b: str, start: Any, tmp_path: Path) -> None:
     router = f"tcp/{ADDR_A}:7447"
     exp = ["--scenario", "small8", "--steps", str(STEPS), "--seed", "5", "--namespace", "swarm/netns-test"]
     net = ["--mode", "client", "--connect", router]
     out = tmp_path / "run"
-    with processes() as procs:
-        start(procs, ns_a, tmp_path / "router.log", "router", "--listen", router)
-        sim = start(procs, ns_a, tmp_path / "sim.log", "sim", *exp, *net, "--out", str(out), "--quiet")
-        start(procs, ns_a, tmp_path / "agents-a.log", "agent", "--ids", "0-3", *exp, *net)
-        agent_b = start(procs, ns_b, tmp_path / "agents-b.log", "agent", "--ids", "4-7", *exp, *net)
-        try:
-            rc = sim.wait(300)
-        except subprocess.TimeoutExpired:
-            pytest.fail("the sim did not finish within 300 s: " + (tmp_path / "sim.log").read_text()[-2000:])
-        assert rc == 0, (tmp_path / "sim.log").read_text()[-2000:]
-        assert agent_b.wait(60) == 0, (tmp_path / "agents-b.log").read_text()[-2000:]
+    start(ns_a, tmp_path / "router.log", "router", "--listen", router)
+    sim = start(ns_a, tmp_path / "sim.log", "sim", *exp, *net, "--out", str(out), "--quiet")
+    start(ns_a, tmp_path / "agents-a.log", "agent", "--ids", "0-3", *exp, *net)
+    agent_b = start(ns_b, tmp_path / "agents-b.log", "agent", "--ids", "4-7", *exp, *net)
+    try:
+        rc = sim.wait(300)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the sim did not finish within 300 s: " + (tmp_path / "sim.log").read_text()[-2000:])
+    assert rc == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    assert agent_b.wait(60) == 0, (tmp_path / "agents-b.log").read_text()[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps_completed"] == STEPS and summary["missing_commands"] == 0
     assert json.loads((out / "run.json").read_text())["endpoints"] == [router]

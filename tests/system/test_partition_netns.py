@@ -23,14 +23,12 @@ import contextlib
 import csv
 import json
 import os
-import secrets
 import shutil
-import signal
 import subprocess
-import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -47,10 +45,7 @@ CUT_STEPS = 15  # keep it for this many more recorded steps ...
 CUT_MAX_S = 25.0  # ... or at most this long
 TAIL = 10  # the final steps that must be whole again
 LEASE_MS = "1000"
-
-
-def ip(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+VethPair = Callable[[str, str], contextlib.AbstractContextManager[tuple[str, str]]]
 
 
 def nft(netns: str, script: str) -> subprocess.CompletedProcess[str]:
@@ -66,58 +61,17 @@ CUT = f"""table inet swpart {{
 HEAL = "delete table inet swpart\n"
 
 
-@pytest.fixture
-def two_hosts() -> Iterator[tuple[str, str]]:
+@contextlib.contextmanager
+def _hosts_with_nftables(veth_pair: VethPair) -> Iterator[tuple[str, str]]:
+    """Two hosts on one link where nftables can filter host B's traffic (else the test is skipped)."""
     if shutil.which("nft") is None:
         pytest.skip("nftables is not installed (`apt-get install nftables`): no way to cut the link")
-    tag = secrets.token_hex(3)
-    ns_a, ns_b, veth_a, veth_b = f"swp-a{tag}", f"swp-b{tag}", f"spa{tag}", f"spb{tag}"
-    made: list[str] = []
-    try:
-        first = ip("netns", "add", ns_a)
-        if first.returncode != 0:
-            pytest.skip(f"cannot create network namespaces here (`ip netns add` failed: {first.stderr.strip()})")
-        made.append(ns_a)
-        for cmd in (["netns", "add", ns_b], ["link", "add", veth_a, "type", "veth", "peer", "name", veth_b],
-                    ["link", "set", veth_a, "netns", ns_a], ["link", "set", veth_b, "netns", ns_b],
-                    ["-n", ns_a, "addr", "add", f"{ADDR_A}/24", "dev", veth_a],
-                    ["-n", ns_b, "addr", "add", f"{ADDR_B}/24", "dev", veth_b],
-                    ["-n", ns_a, "link", "set", veth_a, "up"], ["-n", ns_b, "link", "set", veth_b, "up"],
-                    ["-n", ns_a, "link", "set", "lo", "up"], ["-n", ns_b, "link", "set", "lo", "up"]):
-            done = ip(*cmd)
-            assert done.returncode == 0, f"ip {' '.join(cmd)}: {done.stderr}"
-            if cmd[:2] == ["netns", "add"]:
-                made.append(cmd[2])
+    with veth_pair(ADDR_A, ADDR_B) as (ns_a, ns_b):
         probe = nft(ns_b, CUT)
         if probe.returncode != 0:
             pytest.skip(f"nftables cannot filter in a network namespace here: {probe.stderr.strip()}")
         assert nft(ns_b, HEAL).returncode == 0
         yield ns_a, ns_b
-    finally:
-        for ns in made:  # removes the veth pair and the nftables table with it
-            ip("netns", "del", ns)
-
-
-@contextlib.contextmanager
-def processes() -> Iterator[list[subprocess.Popen[bytes]]]:
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        yield procs
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-            p.wait(10)
-
-
-def start(procs: list[subprocess.Popen[bytes]], netns: str, log: Path, *args: str) -> subprocess.Popen[bytes]:
-    fh = open(log, "wb")  # noqa: SIM115 (owned by the process for its lifetime)
-    p = subprocess.Popen(["ip", "netns", "exec", netns, sys.executable, "-m", "swarm_agents.cli", *args], cwd=ROOT,
-                         env=ENV, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
-    fh.close()
-    procs.append(p)
-    return p
 
 
 def recorded(out: Path) -> int:
@@ -154,37 +108,44 @@ def wait_steps(out: Path, sim: subprocess.Popen[bytes], at_least: int, timeout_s
     return n
 
 
-def test_a_partition_between_hosts_heals_back_into_one_tree(two_hosts: tuple[str, str], tmp_path: Path) -> None:
-    ns_a, ns_b = two_hosts
+def test_a_partition_between_hosts_heals_back_into_one_tree(veth_pair: VethPair, netns_processes: Any,
+                                                            tmp_path: Path) -> None:
+    with _hosts_with_nftables(veth_pair) as (ns_a, ns_b):
+        try:
+            _partition_and_heal(ns_a, ns_b, netns_processes.start, tmp_path)
+        finally:
+            netns_processes.kill()  # before the namespaces go
+
+
+def _partition_and_heal(ns_a: str, ns_b: str, start: Any, tmp_path: Path) -> None:
     router = f"tcp/{ADDR_A}:7447"
     exp = ["--scenario", "small8", "--steps", str(STEPS), "--seed", "3", "--namespace", "swarm/partition-test",
            "--round-timeout-ms", "3000"]
     net = ["--mode", "client", "--connect", router, "--lease-ms", LEASE_MS]
     out = tmp_path / "run"
     sim_log = tmp_path / "sim.log"
-    with processes() as procs:
-        start(procs, ns_a, tmp_path / "router.log", "router", "--listen", router, "--lease-ms", LEASE_MS)
-        sim = start(procs, ns_a, sim_log, "sim", *exp, *net, "--out", str(out), "--quiet", "--step-deadline-s", "10")
-        start(procs, ns_a, tmp_path / "agents-a.log", "agent", "--ids", "0-3", *exp, *net)
-        agent_b = start(procs, ns_b, tmp_path / "agents-b.log", "agent", "--ids", "4-7", *exp, *net)
-        cut_step = wait_steps(out, sim, CUT_AT, 240.0, sim_log)
-        cut = nft(ns_b, CUT)
-        assert cut.returncode == 0, cut.stderr
-        t_cut = time.monotonic()
-        try:
-            while recorded(out) < cut_step + CUT_STEPS and time.monotonic() - t_cut < CUT_MAX_S:
-                assert sim.poll() is None, sim_log.read_text()[-2000:]
-                time.sleep(0.05)
-        finally:
-            healed = nft(ns_b, HEAL)
-        assert healed.returncode == 0, healed.stderr
-        heal_step, cut_s = recorded(out), time.monotonic() - t_cut
-        try:
-            rc = sim.wait(300)
-        except subprocess.TimeoutExpired:
-            pytest.fail("the sim did not finish within 300 s of the heal: " + sim_log.read_text()[-2000:])
-        assert rc == 0, sim_log.read_text()[-2000:]
-        assert agent_b.wait(60) == 0, (tmp_path / "agents-b.log").read_text()[-2000:]
+    start(ns_a, tmp_path / "router.log", "router", "--listen", router, "--lease-ms", LEASE_MS)
+    sim = start(ns_a, sim_log, "sim", *exp, *net, "--out", str(out), "--quiet", "--step-deadline-s", "10")
+    start(ns_a, tmp_path / "agents-a.log", "agent", "--ids", "0-3", *exp, *net)
+    agent_b = start(ns_b, tmp_path / "agents-b.log", "agent", "--ids", "4-7", *exp, *net)
+    cut_step = wait_steps(out, sim, CUT_AT, 240.0, sim_log)
+    cut = nft(ns_b, CUT)
+    assert cut.returncode == 0, cut.stderr
+    t_cut = time.monotonic()
+    try:
+        while recorded(out) < cut_step + CUT_STEPS and time.monotonic() - t_cut < CUT_MAX_S:
+            assert sim.poll() is None, sim_log.read_text()[-2000:]
+            time.sleep(0.05)
+    finally:
+        healed = nft(ns_b, HEAL)
+    assert healed.returncode == 0, healed.stderr
+    heal_step, cut_s = recorded(out), time.monotonic() - t_cut
+    try:
+        rc = sim.wait(300)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the sim did not finish within 300 s of the heal: " + sim_log.read_text()[-2000:])
+    assert rc == 0, sim_log.read_text()[-2000:]
+    assert agent_b.wait(60) == 0, (tmp_path / "agents-b.log").read_text()[-2000:]
     print(f"\ncut at step {cut_step}, healed at step {heal_step} after {cut_s:.1f} s")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps_completed"] == STEPS
