@@ -79,10 +79,14 @@ def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
 
 
 def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
-    summary, rows = _run(runs, method="dec-lct", seed=0, drop=0.2, delay_ms=20.0, jitter_ms=10.0,
-                         round_timeout_ms=60.0)
+    """20 % drops and 20 +- 10 ms delays on paper48-kf, the scenario built to be collision-free: the raw
+    paper48 noise is not, even without faults (`swarm bench safety`: 3 of 10 seeds collide), and under these
+    faults its seed 0 had one collision pair-step (and a negative margin in 42 steps) at commit 1391213."""
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, drop=0.2, delay_ms=20.0,
+                         jitter_ms=10.0, round_timeout_ms=60.0)
     assert summary["steps_completed"] == 250
     assert summary["collisions"] == 0
+    assert summary["steps_negative_margin"] == 0
     assert _connected_every_step(rows)
     assert summary["messages_dropped_by_fault"] > 0
     fallbacks = summary["fallback_steps"]
