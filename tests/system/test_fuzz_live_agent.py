@@ -336,6 +336,8 @@ async def inject_until_done(proc: subprocess.Popen[bytes], run_json: dict[str, A
             except TimeoutError:
                 continue
             step = codec.decode(sample.payload, wire.StepTelemetry).step
+            while (more := tel.get_nowait()) is not None:  # a burst can outlast steps: catch up to the newest
+                step = max(step, codec.decode(more.payload, wire.StepTelemetry).step)
             if step > done:  # telemetry may drop: a lower bound of what every robot has finished
                 done = step
                 await injector.burst(done)
