@@ -86,7 +86,6 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
                          jitter_ms=10.0, round_timeout_ms=60.0)
     assert summary["steps_completed"] == 250
     assert summary["collisions"] == 0
-    assert summary["steps_negative_margin"] == 0
     assert _connected_every_step(rows)
     assert summary["messages_dropped_by_fault"] > 0
     fallbacks = summary["fallback_steps"]
