@@ -30,7 +30,7 @@ from .ctl import FAULTS, follow_faults
 from .host import AgentHost
 from .node import NetOptions, format_ids, open_zenoh
 from .planner_node import PlannerNode
-from .run import RunError, RunOptions, load, make_cores
+from .run import RunError, RunOptions, load, make_cores, partition_side
 
 log = logging.getLogger("swarm_agents.agent_node")
 STOP = "stop"
@@ -55,8 +55,7 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     bad = [i for i in ids if i >= n]
     if not ids or bad:
         raise RunError(f"--ids: robots {bad or 'none'} do not exist (the scenario has robots 0-{n - 1})")
-    sides = {tuple(next((i for i, g in enumerate(part.groups) if r in g), -1) for part in p.faults.partitions)
-             for r in ids}
+    sides = {partition_side(r, p.faults) for r in ids}
     if len(sides) > 1:
         raise RunError(f"--partition: robots {format_ids(ids)} of one process lie on different sides of a partition "
                        "(a process's fault layer cuts traffic for one side): split them over processes")

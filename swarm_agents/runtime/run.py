@@ -148,6 +148,11 @@ def make_cores(p: Prepared, rids: list[int]) -> list[AgentCore]:
     return [AgentCore(r, p.groups[r], len(p.groups), p.cfg, p.opts.method, timing) for r in rids]
 
 
+def partition_side(rid: int, faults: FaultPlan) -> tuple[int, ...]:
+    """Which group of each partition ``rid`` is in (-1: none); robots with equal sides are never cut apart."""
+    return tuple(next((i for i, g in enumerate(part.groups) if rid in g), -1) for part in faults.partitions)
+
+
 def host_layout(n_robots: int, faults: FaultPlan) -> list[tuple[list[int], int | None]]:
     """The robot ids of each in-memory agent host and the receiver id its fault layer decides partitions for
     (see the module docstring): one host of every robot without partitions, else one host per side."""
@@ -155,8 +160,7 @@ def host_layout(n_robots: int, faults: FaultPlan) -> list[tuple[list[int], int |
         return [(list(range(n_robots)), None)]
     sides: dict[tuple[int, ...], list[int]] = {}
     for rid in range(n_robots):
-        sig = tuple(next((i for i, g in enumerate(part.groups) if rid in g), -1) for part in faults.partitions)
-        sides.setdefault(sig, []).append(rid)
+        sides.setdefault(partition_side(rid, faults), []).append(rid)
     return [(rids, rids[0]) for _, rids in sorted(sides.items(), key=lambda kv: kv[1][0])]
 
 
