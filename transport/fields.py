@@ -244,18 +244,9 @@ def check_vec_map(value: object, name: str) -> dict[int, FloatArray]:
 
 
 def vec_map_from_wire(value: object, name: str) -> dict[int, FloatArray]:
+    """The full checks of a wire vector map (``[[id, x, y], ...]``); the exact form has ``fast_triples``."""
     out: dict[int, FloatArray] = {}
     items = check_seq(value, name, MAX_ROBOTS)
-    if all(type(t) is list and len(t) == 3 and type(t[0]) is int and 0 <= t[0] <= MAX_ID
-           and type(t[1]) is float and type(t[2]) is float for t in items):
-        # fast path: one array for all [id, x, y] triples, rows handed out as frozen views
-        block = np.array([t[1:] for t in items], dtype=np.float64).reshape(len(items), 2)  # type: ignore[index]
-        if np.isfinite(block).all():
-            block.setflags(write=False)
-            ids = [cast("list[int]", t)[0] for t in items]
-            if len(set(ids)) != len(ids):
-                raise InvalidMessage("duplicate_id", f"{name} repeats an id")
-            return dict(zip(ids, block, strict=True))
     for k, triple in enumerate(items):
         entries = check_seq(triple, f"{name}[{k}]", SHAPE_SLACK)
         if len(entries) != 3:

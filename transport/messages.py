@@ -22,8 +22,9 @@ The field checkers live in :mod:`fields`. Kept out: msgpack itself, size limits,
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Final, Self, cast
 
@@ -90,6 +91,7 @@ __all__ = [
     "TreeMsg",
     "from_wire_mat",
     "from_wire_vec",
+    "full_checks_only",
     "to_wire_mat",
     "to_wire_vec",
 ]
@@ -289,7 +291,7 @@ class TreeMsg(Message):
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
-        if wire.keys() == _TREE_FIELDS:  # fast path: the exact wire form, checked once
+        if _fast_paths and wire.keys() == _TREE_FIELDS:  # fast path: the exact wire form, checked once
             w = wire
             raw = w["records"]
             adopted = w["adopted"]
@@ -367,7 +369,7 @@ class AdmmMsg(Message):
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
-        if wire.keys() == _ADMM_FIELDS:  # fast path: the exact wire form, checked once
+        if _fast_paths and wire.keys() == _ADMM_FIELDS:  # fast path: the exact wire form, checked once
             w = wire
             phase, done = w["phase"], w["done"]
             if fast_uint(w["rid"]) and fast_uint(w["step"]) and fast_uint(w["iteration"]) \
@@ -386,6 +388,20 @@ class AdmmMsg(Message):
 
 
 _ADMM_FIELDS: Final = frozenset(f.name for f in fields(AdmmMsg))
+_fast_paths = True
+
+
+@contextlib.contextmanager
+def full_checks_only() -> Iterator[None]:
+    """Within the block, ADMM and tree messages decode through the full field checks alone (their one-pass
+    fast paths off): the reference the fast paths are tested against, and the baseline of
+    ``swarm bench wire``. Process-wide and not thread-safe: never for the runtime."""
+    global _fast_paths
+    saved, _fast_paths = _fast_paths, False
+    try:
+        yield
+    finally:
+        _fast_paths = saved
 
 
 @dataclass(frozen=True, eq=False)

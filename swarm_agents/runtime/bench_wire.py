@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-import transport.messages as messages
 from swarm_agents.core.admm import AdmmPacket
 from swarm_agents.core.dmst import NodeRecord, TreeRound
 from transport import codec
@@ -59,11 +58,7 @@ def bench_wire(batch: int = 400, repeats: int = 7) -> str:
         payload = encode()
         enc = _median_us(encode, batch, repeats)
         fast = _median_us(lambda: to_core(codec.decode(payload, cls, key_rid=3)), batch, repeats)  # noqa: B023
-        saved = messages._ADMM_FIELDS, messages._TREE_FIELDS
-        messages._ADMM_FIELDS = messages._TREE_FIELDS = frozenset({"-"})  # type: ignore[misc]  # no form matches
-        try:
+        with wire.full_checks_only():
             full = _median_us(lambda: to_core(codec.decode(payload, cls, key_rid=3)), batch, repeats)  # noqa: B023
-        finally:
-            messages._ADMM_FIELDS, messages._TREE_FIELDS = saved  # type: ignore[misc]
         lines.append(f"| {name} | {len(payload)} | {enc:.1f} | {fast:.1f} | {full:.1f} | {full / fast:.1f}x |")
     return "\n".join(lines)

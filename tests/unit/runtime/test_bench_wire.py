@@ -7,9 +7,8 @@ from swarm_agents.runtime.bench_wire import _samples, bench_wire
 
 
 def test_the_table_has_one_row_per_hot_message_with_its_payload_size() -> None:
-    fields = messages._ADMM_FIELDS, messages._TREE_FIELDS
     table = bench_wire(batch=3, repeats=1).splitlines()
-    assert fields == (messages._ADMM_FIELDS, messages._TREE_FIELDS)  # restored after timing the full checks
+    assert messages._fast_paths  # switched back on after timing the full checks
     rows = [r.split(" | ") for r in table[2:]]
     sizes = {name: len(encode()) for name, (encode, _, _) in _samples().items()}
     assert [r[0].lstrip("| ") for r in rows] == list(sizes)

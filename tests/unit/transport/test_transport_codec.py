@@ -33,6 +33,7 @@ from transport.messages import (
     TreeMsg,
     from_wire_mat,
     from_wire_vec,
+    full_checks_only,
     to_wire_mat,
     to_wire_vec,
 )
@@ -478,16 +479,11 @@ def test_peek_step_reads_only_the_step() -> None:
 
 def _slow_decode(payload: bytes) -> Message | str:
     """The reference decoder: the same payload through the full field checks only (fast paths disabled)."""
-    import transport.messages as m
-
-    saved = m._ADMM_FIELDS, m._TREE_FIELDS
-    m._ADMM_FIELDS = m._TREE_FIELDS = frozenset({"-"})  # type: ignore[misc]  # no wire form matches
-    try:
-        return decode(payload)
-    except DecodeError as exc:
-        return exc.reason
-    finally:
-        m._ADMM_FIELDS, m._TREE_FIELDS = saved  # type: ignore[misc]
+    with full_checks_only():
+        try:
+            return decode(payload)
+        except DecodeError as exc:
+            return exc.reason
 
 
 def _fast_decode(payload: bytes) -> Message | str:
