@@ -439,14 +439,19 @@ class AgentCore:
         """Neighbours that did not hear us: their safety rows enter as our half of the split (3.5)."""
         if not one_sided:
             return rows
-        pairs = [canonical(self.rid, j) for j in sorted(one_sided)]
+        s.half_split += len(one_sided)
+        return self._with_own_share(rows, x, c, sorted(one_sided), theta=0.5)
+
+    def _with_own_share(self, rows: problem.RowSet, x: F, c: F, others: list[int], theta: float) -> problem.RowSet:
+        """``rows`` plus this robot's share ``theta`` of its safety row with each of ``others`` (3.5), as rows on
+        its own control alone."""
+        pairs = [canonical(self.rid, j) for j in others]
         pi, _, ai, aj, b, _ = problem.build_pair_rows(self.cfg, self.spec, x, c, pairs, [])
         own_a = np.where((pi == self.rid)[:, None], ai, aj)
-        (a_h, b_h), _ = barrier.half_split(own_a, own_a, b)
-        s.half_split += len(pairs)
+        (a_own, b_own), _ = barrier.half_split(own_a, own_a, b, theta=theta)
         return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
                               np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
-                              np.concatenate([rows.sa, a_h]), np.concatenate([rows.sb, b_h]))
+                              np.concatenate([rows.sa, a_own]), np.concatenate([rows.sb, b_own]))
 
     def _dead_bodies(self, s: _StepState) -> dict[int, BeaconIn]:
         """Robots that are gone (out of the sim's alive set, or lost by liveliness) whose last beacon puts them
@@ -480,14 +485,8 @@ class AgentCore:
             nrm = float(np.hypot(d[0], d[1]))
             x[j] = b.x_hat + (d / nrm * min(step_m, 0.5 * nrm) if nrm > 0 else 0.0)
             c[j] = b.cov
-        pairs = [canonical(self.rid, j) for j in bodies]
-        pi, _, ai, aj, b_row, _ = problem.build_pair_rows(self.cfg, self.spec, x, c, pairs, [])
-        own_a = np.where((pi == self.rid)[:, None], ai, aj)
-        (a_s, b_s), _ = barrier.half_split(own_a, own_a, b_row, theta=1.0)
-        s.static_bodies = len(pairs)
-        return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
-                              np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
-                              np.concatenate([rows.sa, a_s]), np.concatenate([rows.sb, b_s]))
+        s.static_bodies = len(bodies)
+        return self._with_own_share(rows, x, c, list(bodies), theta=1.0)
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm
