@@ -28,6 +28,7 @@ Kept out: process faults (the launcher kills or pauses processes), network-level
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import heapq
 import math
@@ -154,9 +155,9 @@ class FaultPlan:
         """``Partition.parse``: ``"0,1|2,3@10-40"``."""
         return Partition.parse(spec)
 
-    @property
+    @functools.cached_property
     def is_noop(self) -> bool:
-        """True if this plan changes nothing."""
+        """True if this plan changes nothing (computed once: the fault layer asks for every sample)."""
         return (
             self.drop == 0.0
             and self.delay_ms == 0.0
