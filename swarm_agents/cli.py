@@ -80,6 +80,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     z.add_argument("--lease-ms", type=int, default=10000,
                    help="Zenoh lease of every process of the run: a hung process is declared gone (its robots "
                    "frozen) after this many ms (default 10000)")
+    z.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
+                   help=BUNDLE_HELP)
+
+
+BUNDLE_HELP = ("send the peer messages an agent process publishes in one loop turn as one Zenoh publication "
+               "(<ns>/bundle/<ids>); on by default for processes hosting several robots. --no-bundle: one "
+               "publication per message, for outside sessions that listen on <ns>/agent/*/admm")
 
 
 def _add_pacing_args(p: argparse.ArgumentParser) -> None:
@@ -160,6 +167,8 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     _add_experiment_args(agent)
     _add_net_args(agent)
     _add_fault_args(agent)
+    agent.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
+                       help=BUNDLE_HELP)
     planner = sub.add_parser("planner", help="the central planner process (centralised methods over Zenoh)")
     _add_experiment_args(planner)
     _add_net_args(planner)
@@ -282,7 +291,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         else:
             launch = LaunchOptions(topology=args.topology, agents_per_process=args.agents_per_process,
                                    namespace=args.namespace, listen=tuple(args.listen),
-                                   wait_agents_s=args.wait_agents_s, lease_ms=args.lease_ms, pauses=pauses)
+                                   wait_agents_s=args.wait_agents_s, lease_ms=args.lease_ms, pauses=pauses,
+                                   bundle=args.bundle)
             if args.dashboard:
                 from swarm_agents.dashboard.child import DashboardChildError, with_dashboard
 
@@ -391,7 +401,7 @@ def _run_role(args: argparse.Namespace) -> int:
         opts = dataclasses.replace(common, drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
                                    duplicate=args.duplicate, partitions=tuple(args.partition))
         ids = (args.id,) if args.id is not None else parse_ids(args.ids)
-        return run_main(run_agent_node(opts, ids, net, args.namespace), "agent")
+        return run_main(run_agent_node(opts, ids, net, args.namespace, bundle=args.bundle), "agent")
     from swarm_agents.runtime.agent_node import run_planner_node
 
     return run_main(run_planner_node(common, net, args.namespace), "planner")

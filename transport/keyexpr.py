@@ -7,6 +7,7 @@ This is the only module that spells keys. Every key lives under a run namespace 
     <ns>/agent/<rid>/beacon       <ns>/agent/<rid>/tree       <ns>/agent/<rid>/admm     <ns>/agent/<rid>/cmd
     <ns>/telemetry/step           <ns>/telemetry/agent/<rid>
     <ns>/alive/<rid>              <ns>/ctl/<what>
+    <ns>/bundle/<ids>             (several agents' beacon/tree/admm messages in one publication: transport.bundle)
 
 ``matches(keyexpr, key)`` implements Zenoh's key-expression semantics for the two wildcards this project uses:
 ``*`` is exactly one chunk and ``**`` is zero or more chunks (chunks are the ``/``-separated parts). Sub-chunk
@@ -20,6 +21,7 @@ import functools
 import random
 import re
 import secrets
+from collections.abc import Iterable
 from typing import Final, Literal
 
 __all__ = [
@@ -33,6 +35,7 @@ __all__ = [
     "all_agents",
     "all_alive",
     "all_beacons",
+    "all_bundles",
     "all_cmds",
     "all_ctl",
     "all_links",
@@ -40,6 +43,8 @@ __all__ = [
     "all_telemetry",
     "all_trees",
     "beacon",
+    "bundle",
+    "bundle_ids",
     "cmd",
     "ctl",
     "everything",
@@ -184,6 +189,47 @@ def ctl(ns: str, what: str) -> str:
     return key
 
 
+def bundle(ns: str, ids: Iterable[int]) -> str:
+    """``<ns>/bundle/<ids>``: the bundles of the process hosting robots ``ids`` (:mod:`transport.bundle`).
+
+    ``<ids>`` is the sorted ids as ``.``-separated runs, a run of consecutive ids written ``first-last``:
+    robots 0..11 give ``0-11``, robots 0, 1, 2, 3 and 8 give ``0-3.8``."""
+    rids = sorted({int(_rid(r)) for r in ids})
+    if not rids:
+        raise ValueError("a bundle key needs at least one robot id")
+    runs: list[str] = []
+    start = prev = rids[0]
+    for r in [*rids[1:], None]:
+        if r is not None and r == prev + 1:
+            prev = r
+            continue
+        runs.append(str(start) if start == prev else f"{start}-{prev}")
+        if r is not None:
+            start = prev = r
+    return f"{validate_namespace(ns)}/bundle/{'.'.join(runs)}"
+
+
+_MAX_BUNDLE_IDS: Final = 100_000
+
+
+def bundle_ids(key: str, ns: str) -> frozenset[int] | None:
+    """The robot ids a bundle key of namespace ``ns`` names, or None if ``key`` is not one (or names more than
+    100000 robots)."""
+    prefix = f"{ns}/bundle/"
+    if not key.startswith(prefix):
+        return None
+    out: set[int] = set()
+    for run in key[len(prefix):].split("."):
+        first, sep, last = run.partition("-")
+        if not _RID_RE.fullmatch(first) or (sep and not _RID_RE.fullmatch(last)):
+            return None
+        lo, hi = int(first), int(last) if sep else int(first)
+        if hi < lo or len(out) + hi - lo + 1 > _MAX_BUNDLE_IDS:
+            return None
+        out.update(range(lo, hi + 1))
+    return frozenset(out)
+
+
 # ---------------------------------------------------------------------------------------------- wildcards
 
 
@@ -210,6 +256,11 @@ def all_trees(ns: str) -> str:
 def all_admm(ns: str) -> str:
     """``<ns>/agent/*/admm``."""
     return f"{validate_namespace(ns)}/agent/*/admm"
+
+
+def all_bundles(ns: str) -> str:
+    """``<ns>/bundle/*``."""
+    return f"{validate_namespace(ns)}/bundle/*"
 
 
 def all_agents(ns: str) -> str:

@@ -543,6 +543,21 @@ class AgentCore:
         return [CommandOut(s.step, self.last_u, s.u_nom, diag)]
 
     # -------------------------------------------------------------------------------- inspection
+    def ignores(self, kind: str, sender: int, step: int) -> bool:
+        """True when a ``kind`` message ("tree" or "admm") of ``sender`` for ``step`` cannot change anything:
+        this robot is at that step and the partners of that phase are fixed without ``sender`` (the tree
+        protocol reads its graph neighbours' messages only, C-ADMM its coupled partners' only). A shell may
+        skip decoding and delivering such a message; the outcome is the same. Conservative: False whenever
+        the partners are not known yet."""
+        s = self.s
+        if s is None or s.step != step:
+            return False
+        if kind == "admm":
+            return s.admm is not None and sender not in s.admm.problem.partners
+        if kind == "tree":
+            return s.tree is not None and sender not in s.tree.own.nbrs
+        return False
+
     @property
     def phase(self) -> Phase:
         return "idle" if self.s is None else self.s.phase

@@ -23,6 +23,7 @@ from typing import Any
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import Subscription, Token
+from transport.bundle import BundlingTransport
 from transport.fault import FaultyTransport
 from transport.keyexpr import is_agent_to_agent
 
@@ -46,8 +47,11 @@ async def wait_for_stop(sub: Subscription) -> None:
 
 
 async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions, ns: str,
-                         linger_s: float = 30.0) -> int:
-    """Serve robots ``ids`` of the run described by ``opts`` (``dec-lct``) until the sim stops the run."""
+                         linger_s: float = 30.0, bundle: bool = True) -> int:
+    """Serve robots ``ids`` of the run described by ``opts`` (``dec-lct``) until the sim stops the run.
+
+    With ``bundle`` and more than one robot, the process's peer messages of one loop turn go out as one
+    bundle (:mod:`transport.bundle`); bundles from other processes are unpacked either way."""
     p = load(opts)
     if opts.method != "dec-lct":
         raise RunError(f"--method {opts.method} is centralised: run `swarm planner` instead of agents")
@@ -60,15 +64,17 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         raise RunError(f"--partition: robots {format_ids(ids)} of one process lie on different sides of a partition "
                        "(a process's fault layer cuts traffic for one side): split them over processes")
     zt = await open_zenoh(net)
+    bundler = BundlingTransport(zt, ns, ids, send=bundle and len(ids) > 1)
     host: AgentHost | None = None
     follower: asyncio.Task[None] | None = None
     try:
         stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
         # always a fault layer (a pass-through while the plan is empty), so <ns>/ctl/faults can switch faults on
-        node_t = FaultyTransport(zt, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent,
+        node_t = FaultyTransport(bundler, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent,
                                  receiver_rid=ids[0])
         faults_sub = await zt.subscribe(keyexpr.ctl(ns, FAULTS))
         host = AgentHost(make_cores(p, list(ids)), node_t, ns)
+        bundler.drops = host.drops  # bad bundles count with the host's other bad input
         follower = asyncio.create_task(follow_faults(faults_sub, node_t, host.drops))
         await host.start()  # subscriptions first, liveliness tokens last
         print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
@@ -82,7 +88,11 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         if host is not None:
             host.stop()
             await host.close()
-        await zt.close()
+        await bundler.close()  # what is still pending goes out, then the session closes
+        b = bundler.bundle_stats
+        print(f"swarm agent: robots {format_ids(ids)}: sent {b.messages_bundled} messages in {b.bundles_sent} bundles"
+              f"{'' if bundler.sending else ' (bundling off)'}, unpacked {b.messages_unbundled} from "
+              f"{b.bundles_received} bundles", file=sys.stderr, flush=True)
 
 
 def _all_done(host: AgentHost, steps: int) -> bool:

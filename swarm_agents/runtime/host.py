@@ -4,8 +4,9 @@ The shell does four things (STYLE.md): decode, step the core, encode, publish. I
 message kind with a wildcard, decodes every sample once, and routes agent-to-agent messages to the local
 robots that are within radio range of the sender at that step (the sim publishes the links; on real robots
 the filter is off and whatever arrives came over the radio). A message no local robot can use (its sender is
-out of range of all of them, or its step is over) is discarded from its key and step alone, before the full
-decode, and the observations and links of other processes' robots are not decoded at all. A message of a
+out of range of all of them, its step is over, or it is a tree or ADMM message from a robot that is not a
+partner of that phase for any of them: :meth:`AgentCore.ignores`) is discarded from its key and step alone,
+before the full decode, and the observations and links of other processes' robots are not decoded at all. A message of a
 step whose links a robot has not received yet is held until they arrive. An observation or links of a step
 beyond the robot's window (``_STEP_WINDOW`` ahead) is dropped as ``stale_step`` (a spoofed future step must
 not hijack a robot), except to rejoin: a robot that has accepted no observation or links for
@@ -269,7 +270,7 @@ class AgentHost:
             envelope = codec.unpack(sample.payload)
             if kind not in ("obs", "links"):
                 step = codec.wire_step(envelope)
-                if step is not None and not self._wanted(rid, step):
+                if step is not None and not self._wanted(rid, step, kind):
                     return  # no robot here is in range of the sender (or it is too old): skip the validation
             msg = codec.decode_wire(envelope, _EXPECTED[kind], key_rid=rid)
         except codec.DecodeError as exc:
@@ -313,7 +314,7 @@ class AgentHost:
                 self.drops.drop(sample.key, "bad_phase", msg.phase)
                 return
         step = msg.step
-        for r in self.cores:
+        for r, c in self.cores.items():
             if r == rid:
                 continue
             known = self._links.get(r)
@@ -323,7 +324,7 @@ class AgentHost:
                 continue
             if known[0] > step:
                 continue  # old step: the robot moved on
-            if not self.radio_filter or rid in known[1]:
+            if (not self.radio_filter or rid in known[1]) and not c.ignores(kind, rid, step):
                 self._pending.append((r, ev))
 
     def _rejoin(self, rid: int, cur: int, step: int) -> bool:
@@ -342,15 +343,17 @@ class AgentHost:
                     cur, now - self._last_input_s.get(rid, now))
         return True
 
-    def _wanted(self, sender: int, step: int) -> bool:
-        """Would any local robot take (or hold) a ``step`` message of ``sender``? Mirrors the routing above."""
-        for r in self.cores:
+    def _wanted(self, sender: int, step: int, kind: str) -> bool:
+        """Would any local robot take (or hold) a ``step`` ``kind`` message of ``sender``? Mirrors the routing
+        above (a robot whose partners of that phase are fixed without the sender does not take it)."""
+        for r, c in self.cores.items():
             if r == sender:
                 continue
             known = self._links.get(r)
             if known is None or (known[0] < step and step - known[0] <= _STEP_WINDOW):
                 return True
-            if known[0] == step and (not self.radio_filter or sender in known[1]):
+            if known[0] == step and (not self.radio_filter or sender in known[1]) and \
+                    not c.ignores(kind, sender, step):
                 return True
         return False
 

@@ -90,6 +90,8 @@ class LaunchOptions:
     python: str = sys.executable
     pauses: tuple[tuple[int, int, int], ...] = ()
     """(robot id, start step, end step): SIGSTOP the robot's agent process at start, SIGCONT at end."""
+    bundle: bool = True
+    """Agent processes hosting several robots bundle their peer messages (:mod:`transport.bundle`)."""
 
     def __post_init__(self) -> None:
         if self.lease_ms < 1:
@@ -479,7 +481,8 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
             if groups:
                 agents = {ids: swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
                                                                         *experiment_argv(opts), *fault_argv(opts),
-                                                                        *common, *node_net])
+                                                                        *common, *node_net,
+                                                                        *([] if launch.bundle else ["--no-bundle"])])
                           for ids in groups}
                 if faults is not None:
                     faults.bind(agents)

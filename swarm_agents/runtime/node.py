@@ -21,7 +21,7 @@ import logging
 import os
 import signal
 import sys
-from collections.abc import Coroutine
+from collections.abc import Coroutine, Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -174,10 +174,34 @@ def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
             return 128 + (got[0] if got else signal.SIGINT)
 
     try:
-        return asyncio.run(supervised())
+        with _profiled(role):
+            return asyncio.run(supervised())
     except RunError as exc:
         print(f"swarm {role}: error: {exc}", file=sys.stderr, flush=True)
         return 2
+
+
+PROFILE_ENV = "SWARM_PROFILE_DIR"
+"""Developer switch: when set, every role run by :func:`run_main` runs under cProfile and writes
+``<dir>/<role>-<pid>.prof`` on exit (read it with ``python -m pstats`` or snakeviz)."""
+
+
+@contextlib.contextmanager
+def _profiled(role: str) -> Iterator[None]:
+    where = os.environ.get(PROFILE_ENV)
+    if not where:
+        yield
+        return
+    import cProfile
+
+    prof = cProfile.Profile()
+    prof.enable()
+    try:
+        yield
+    finally:
+        prof.disable()
+        os.makedirs(where, exist_ok=True)
+        prof.dump_stats(os.path.join(where, f"{role}-{os.getpid()}.prof"))
 
 
 def _hard_exit(code: int) -> None:

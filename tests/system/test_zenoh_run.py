@@ -20,6 +20,7 @@ import contextlib
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -104,11 +105,26 @@ def test_sim_and_8_agent_processes_run_60_steps_recorded_and_connected(tmp_path:
         [f"agent-{i}.log" for i in range(8)] + ["router.log", "sim.log"])
 
 
-@pytest.mark.parametrize("seed", [3])
-def test_lockstep_over_zenoh_equals_the_in_memory_run(tmp_path: Path, seed: int) -> None:
+_BUNDLES_RE = re.compile(r"sent (\d+) messages in (\d+) bundles.*, unpacked (\d+) from")
+
+
+@pytest.mark.parametrize(("seed", "layout"), [
+    (3, ("--agents-per-process", "3")),  # processes of 3, 3 and 2 robots, bundling
+    (3, ("--agents-per-process", "7")),  # a bundling 7-robot process and a single robot (unpacks only)
+    (3, ("--agents-per-process", "3", "--no-bundle")),
+], ids=["packed-3", "mixed-7-1", "no-bundle"])
+def test_lockstep_over_zenoh_equals_the_in_memory_run(tmp_path: Path, seed: int, layout: tuple[str, ...]) -> None:
     zen = tmp_path / "zenoh"
-    done = run_zenoh(zen, "--scenario", "small8", "--steps", "30", "--seed", str(seed), "--agents-per-process", "3")
+    done = run_zenoh(zen, "--scenario", "small8", "--steps", "30", "--seed", str(seed), *layout)
     assert done.returncode == 0, done.stderr
+    bundles = {log.name: [int(v) for v in m.groups()] for log in (zen / "logs").glob("agent-*.log")
+               if (m := _BUNDLES_RE.search(log.read_text()))}
+    assert len(bundles) == len(list((zen / "logs").glob("agent-*.log"))), bundles
+    sent, unpacked = sum(b[0] for b in bundles.values()), sum(b[2] for b in bundles.values())
+    if "--no-bundle" in layout:
+        assert sent == 0 and unpacked == 0, bundles
+    else:  # bursts did form (fewer bundles than messages), and every bundled message was unpacked somewhere
+        assert 0 < sum(b[1] for b in bundles.values()) < sent <= unpacked, bundles
     mem = tmp_path / "memory"
     mdone = swarm("run", "--transport", "memory", "--scenario", "small8", "--steps", "30", "--seed", str(seed),
                   "--out", str(mem), "--quiet")
