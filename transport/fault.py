@@ -9,7 +9,8 @@ and keys outside ``applies_to`` pass through untouched (the runtime faults agent
 ``keyexpr.is_agent_to_agent``).
 
 The decision is a pure function of ``(seed, subscription, key, sender, receiver, step, n)`` where ``n`` counts
-the earlier samples of that key on that subscription: a keyed BLAKE2b hash gives the uniform draws. So the
+the earlier samples of that key on that subscription, with the subscription and key taken relative to the
+run's namespace when the wrapper is given it (runs get fresh random namespaces; the seed alone must decide): a keyed BLAKE2b hash gives the uniform draws. So the
 outcome does not depend on scheduling or on other keys' traffic, and a lockstep run with faults is as
 reproducible as one without (delays excepted: they are realised in real time with ``loop.call_at``).
 
@@ -326,8 +327,10 @@ def _every_key(key: str) -> bool:
 class FaultyTransport:
     """A ``Transport`` that applies a ``FaultPlan`` to what its subscriptions receive.
 
-    ``receiver_rid``: the robot this transport belongs to (needed for partitions). ``applies_to(key)``: which
-    keys are faulted (default all). ``sender_of(key)`` and ``step_of(payload)`` locate a sample for partitions.
+    ``receiver_rid``: the robot this transport belongs to (needed for partitions). ``namespace``: the run's
+    namespace; keys and subscriptions enter the seeded draws relative to it, so one seed gives the same faults
+    in every run whatever its (fresh, random) namespace. ``applies_to(key)``: which keys are faulted (default
+    all). ``sender_of(key)`` and ``step_of(payload)`` locate a sample for partitions.
     The wrapper owns ``inner``: ``close`` closes it. ``stats`` counts this wrapper's own traffic: publishes,
     samples delivered after faults, and the faults applied.
     """
@@ -339,6 +342,7 @@ class FaultyTransport:
         seed: int,
         *,
         receiver_rid: int | None = None,
+        namespace: str | None = None,
         applies_to: Callable[[str], bool] = _every_key,
         sender_of: Callable[[str], int | None] = kx.sender_rid,
         step_of: Callable[[bytes], int | None] = codec.peek_step,
@@ -346,6 +350,7 @@ class FaultyTransport:
         self._inner = inner
         self._decider = FaultDecider(plan, seed)
         self._receiver = receiver_rid
+        self._prefix = "" if namespace is None else kx.validate_namespace(namespace) + "/"
         self._applies_to = applies_to
         self._sender_of = sender_of
         self._step_of = step_of
@@ -420,6 +425,10 @@ class FaultyTransport:
         await asyncio.gather(*pumps, return_exceptions=True)
         await self._inner.close()
 
+    def _relative(self, key: str) -> str:
+        p = self._prefix
+        return key[len(p):] if p and key.startswith(p) else key
+
     def _count_received(self, sample: Sample) -> None:
         self._stats.messages_received += 1
         self._stats.bytes_received += len(sample.payload)
@@ -431,14 +440,14 @@ class FaultyTransport:
             entry[1].close()
 
     async def _pump(self, inner_sub: Subscription, outer: Subscription, line: _DelayLine) -> None:
-        salt = outer.keyexpr
+        salt = self._relative(outer.keyexpr)
         try:
             async for sample in inner_sub:
                 if self._decider.plan.is_noop or not self._applies_to(sample.key):
                     outer.deliver(sample)  # no plan in force: no step peeking, no hashing
                     continue
                 decision = self._decider.decide(
-                    sample.key,
+                    self._relative(sample.key),
                     self._sender_of(sample.key),
                     self._receiver,
                     self._step_of(sample.payload),

@@ -71,7 +71,7 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
         # always a fault layer (a pass-through while the plan is empty), so <ns>/ctl/faults can switch faults on
         node_t = FaultyTransport(bundler, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent,
-                                 receiver_rid=ids[0])
+                                 receiver_rid=ids[0], namespace=ns)
         faults_sub = await zt.subscribe(keyexpr.ctl(ns, FAULTS))
         host = AgentHost(make_cores(p, list(ids)), node_t, ns)
         bundler.drops = host.drops  # bad bundles count with the host's other bad input

@@ -173,7 +173,8 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     for i, (_, receiver) in enumerate(layout):
         t: Any = MemoryTransport(bus, "agents" if len(layout) == 1 else f"agents-{i}")
         if not p.faults.is_noop:
-            t = FaultyTransport(t, p.faults, seed=p.opts.seed, receiver_rid=receiver, applies_to=is_agent_to_agent)
+            t = FaultyTransport(t, p.faults, seed=p.opts.seed, receiver_rid=receiver, namespace=ns,
+                                applies_to=is_agent_to_agent)
         node_ts.append(t)
     node_t = node_ts[0]
     kills: dict[int, list[int]] = {}

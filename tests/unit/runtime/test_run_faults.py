@@ -122,3 +122,17 @@ def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked
     steps, stale, resyncs = run_virtual(go())
     assert steps == [0, 0, 10, 10]
     assert stale == 2 + 2 and resyncs == 1  # obs + links of step 10 early, then of step 3
+
+
+def test_a_lossy_in_memory_run_is_reproducible(tmp_path: Path) -> None:
+    """Two runs of one lossy command (each with its own fresh namespace) agree bit for bit: drops, delays and
+    the virtual clock are functions of the seed alone."""
+    opts = {"scenario": "small8", "steps": 15, "progress": False, "drop": 0.2, "delay_ms": 20.0, "jitter_ms": 10.0,
+            "round_timeout_ms": 60.0}
+    a = run_memory(RunOptions(out=tmp_path / "a", **opts))  # type: ignore[arg-type]
+    b = run_memory(RunOptions(out=tmp_path / "b", **opts))  # type: ignore[arg-type]
+    assert a["messages_dropped_by_fault"] > 0 and a["messages_dropped_by_fault"] == b["messages_dropped_by_fault"]
+    assert a["final_positions"] == b["final_positions"]
+    rows = [(tmp_path / d / "metrics.csv").read_text().splitlines() for d in ("a", "b")]
+    strip = [[",".join(c for i, c in enumerate(r.split(",")) if i != 11) for r in rs] for rs in rows]  # step_wall_s
+    assert strip[0] == strip[1]

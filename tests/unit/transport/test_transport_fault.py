@@ -203,3 +203,31 @@ async def test_liveliness_and_publishing_pass_through() -> None:
         assert faulty.closed and faulty.inner.closed
         await wait_until(lambda: bus.alive_keys() == ())
         await plain.close()
+
+
+@pytest.mark.asyncio
+async def test_one_seed_drops_the_same_messages_in_every_namespace() -> None:
+    """Runs get a fresh random namespace; with ``namespace`` given, the draws see keys relative to it, so a seed
+    decides the same fates in any run (before this, lossy in-memory runs differed from run to run)."""
+
+    async def fates(ns: str, scoped: bool) -> list[int]:
+        bus = MemoryBus()
+        sender = MemoryTransport(bus, "sender")
+        receiver = FaultyTransport(MemoryTransport(bus, "receiver"), FaultPlan(drop=0.5), seed=3, receiver_rid=2,
+                                   namespace=ns if scoped else None, applies_to=kx.is_agent_to_agent)
+        sub = await receiver.subscribe(kx.all_admm(ns))
+        for i in range(200):
+            await sender.publish(kx.admm(ns, i % 4), codec.encode(Links(i % 4, i // 4, ())), QoS.PROTOCOL)
+        await wait_until(lambda: receiver.stats.dropped_by_fault + len(sub) == 200)  # the pump ran
+        got = []
+        while (s := sub.get_nowait()) is not None:
+            msg = codec.decode(s.payload, Links)
+            got.append(msg.step * 4 + msg.rid)
+        await sender.close()
+        await receiver.close()
+        return got
+
+    a, b = await fates("swarm/run-00000001", True), await fates("swarm/run-0000beef", True)
+    assert a == b and 60 < len(a) < 140
+    # the reference: without the scope, the namespace is part of the draw and the fates differ
+    assert await fates("swarm/run-00000001", False) != await fates("swarm/run-0000beef", False)
