@@ -10,7 +10,8 @@ and keys outside ``applies_to`` pass through untouched (the runtime faults agent
 
 The decision is a pure function of ``(seed, subscription, key, sender, receiver, step, n)`` where ``n`` counts
 the earlier samples of that key on that subscription, with the subscription and key taken relative to the
-run's namespace when the wrapper is given it (runs get fresh random namespaces; the seed alone must decide): a keyed BLAKE2b hash gives the uniform draws. So the
+run's namespace when the wrapper is given it (runs get fresh random namespaces; the seed alone must decide):
+a keyed BLAKE2b hash gives the uniform draws. So the
 outcome does not depend on scheduling or on other keys' traffic, and a lockstep run with faults is as
 reproducible as one without (delays excepted: they are realised in real time with ``loop.call_at``).
 
