@@ -173,6 +173,20 @@ def _as_block(vectors: Sequence[object]) -> F | None:
     return out if out.shape == (len(vectors), 2) else None
 
 
+def _as_cube(rows: Sequence[Sequence[object]], width: int) -> F | None:
+    """Stack rows of ``width`` 2-vectors into (k, width, 2) float64, or None when any entry is not a 2-vector of
+    numbers (one allocation for all of a round's packets)."""
+    try:
+        out = np.array(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return out if out.shape == (len(rows), width, 2) else None
+
+
+_ZERO2 = np.zeros(2)
+_ZERO2.setflags(write=False)
+
+
 def _sq(v: F) -> float:
     return float(v[0] * v[0] + v[1] * v[1])
 
@@ -335,7 +349,8 @@ class AdmmAgent:
             self._finish()
             return None
         tau = self.cfg.admm_tau_max * self._rpi
-        silent = [p for k, p in enumerate(self._coupled) if p not in self._done and cur - self._heard[k] > tau]
+        silent = [p for p, h in zip(self._coupled, self._heard.tolist(), strict=True)
+                  if p not in self._done and cur - h > tau]
         for p in sorted(set(omitted) | set(silent)):
             self._to_half(p)
         mask = np.array([p in fresh for p in self._coupled], dtype=bool)
@@ -366,8 +381,7 @@ class AdmmAgent:
         c = self._coupled
         if self.variant == "one-exchange":
             Y, lam = self._Y.copy(), self._lam.copy()
-            return self._packet("exchange", self._own, {p: Y[k] for k, p in enumerate(c)},
-                                {p: lam[k] for k, p in enumerate(c)})
+            return self._packet("exchange", self._own, dict(zip(c, Y, strict=True)), dict(zip(c, lam, strict=True)))
         a = self._relax
         A = a * self._Y + (1.0 - a) * self._Z + self._W
         return self._packet("copies", self._own, {p: A[k] for k, p in enumerate(c)}, {})
@@ -418,38 +432,40 @@ class AdmmAgent:
             accepted.append(pkt)
         if not accepted:
             return set(), omitted
-        zero = np.zeros(2)
-        fields: list[Sequence[object]]
+        targets: tuple[str, ...]
         if self.variant == "one-exchange":
-            fields = [[q.own for q in accepted], [q.copies[me] for q in accepted],
-                      [q.duals.get(me, zero) for q in accepted]]
+            rows = [(q.own, q.copies[me], q.duals.get(me, _ZERO2)) for q in accepted]
+            targets = ("_rx_own", "_rx_copy", "_rx_dual")
         elif accepted[0].phase == "copies":
-            fields = [[q.copies[me] for q in accepted]]
+            rows, targets = [(q.copies[me],) for q in accepted], ("_rx_a",)
         else:
-            fields = [[q.own for q in accepted]]
-        blocks = [_as_block(f) for f in fields]
-        if any(b is None for b in blocks):  # a malformed packet: check them one by one
-            good = [all(_as_block([f[i]]) is not None for f in fields) for i in range(len(accepted))]
+            rows, targets = [(q.own,) for q in accepted], ("_Z",)
+        width = len(targets)
+        block = _as_cube(rows, width)
+        if block is None:  # a malformed packet: check them one by one
+            good = [_as_cube([r], width) is not None for r in rows]
             self.rejected += good.count(False)
             accepted = [q for q, g in zip(accepted, good, strict=True) if g]
-            fields = [[x for x, g in zip(f, good, strict=True) if g] for f in fields]
-            blocks = [_as_block(f) if f else np.zeros((0, 2)) for f in fields]
-        arrs = [b for b in blocks if b is not None]
-        ok = np.ones(len(accepted), dtype=bool)
-        for b in arrs:
-            ok &= np.isfinite(b).all(axis=1)
-        self.rejected += int((~ok).sum())
-        slots = np.array([self._slot[q.sender] for q in accepted], dtype=np.int64)[ok]
-        targets = (["_rx_own", "_rx_copy", "_rx_dual"] if self.variant == "one-exchange"
-                   else ["_rx_a"] if accepted and accepted[0].phase == "copies" else ["_Z"])
-        for name, b in zip(targets, arrs, strict=True):
-            getattr(self, name)[slots] = b[ok]
+            rows = [r for r, g in zip(rows, good, strict=True) if g]
+            block = _as_cube(rows, width) if rows else np.zeros((0, width, 2))
+            assert block is not None
+        ok = np.isfinite(block).all(axis=(1, 2))
+        if not ok.all():
+            self.rejected += int((~ok).sum())
+            accepted = [q for q, g in zip(accepted, ok.tolist(), strict=True) if g]
+            block = block[ok]
+        if not accepted:
+            return set(), omitted
+        # every coupled partner sent: accepted follows the id order of the slots, so a slice does
+        slots: list[int] | slice = slice(None) if len(accepted) == len(self._coupled) else \
+            [slot[q.sender] for q in accepted]
+        for t, name in enumerate(targets):
+            getattr(self, name)[slots] = block[:, t]
         if self.variant == "one-exchange":
-            self._rx_has_dual[slots] = np.array([me in q.duals for q in accepted], dtype=bool)[ok]
-        self._rx_streak[slots] = np.array([q.streak for q in accepted], dtype=np.int64)[ok]
-        self._heard[slots] = np.array([q.round for q in accepted], dtype=np.int64)[ok]
-        fresh = {q.sender for q, g in zip(accepted, ok, strict=True) if g and q.round == cur}
-        return fresh, omitted
+            self._rx_has_dual[slots] = [me in q.duals for q in accepted]
+        self._rx_streak[slots] = [q.streak for q in accepted]
+        self._heard[slots] = [q.round for q in accepted]
+        return {q.sender for q in accepted if q.round == cur}, omitted
 
     # ----------------------------------------------------------------- local QP
     def _build_qp(self) -> LocalQp:
@@ -498,11 +514,19 @@ class AdmmAgent:
         """6.7 step (3) on the links with a fresh packet, then the local residual terms (6.4)."""
         rho, own, a = self._rho, self._own, self._relax
         dc = self._Y - self._rx_own
-        self._lam[fresh] += (a * rho) * dc[fresh]
+        # the whole-array forms below do the same element operations as the masked ones (the common case)
+        if fresh.all():
+            self._lam += (a * rho) * dc
+        else:
+            self._lam[fresh] += (a * rho) * dc[fresh]
         mirror = fresh & self._rx_has_dual
-        self._mu[mirror] = -(self._rx_dual[mirror] + (a * rho) * (self._rx_copy[mirror] - own))
-        plain = fresh & ~self._rx_has_dual  # partner sent no duals: accumulate locally (plain 6.7)
-        self._mu[plain] += (a * rho) * (own - self._rx_copy[plain])
+        if mirror.all():
+            self._mu[:] = -(self._rx_dual + (a * rho) * (self._rx_copy - own))
+        else:
+            self._mu[mirror] = -(self._rx_dual[mirror] + (a * rho) * (self._rx_copy[mirror] - own))
+            plain = fresh & ~self._rx_has_dual  # partner sent no duals: accumulate locally (plain 6.7)
+            if plain.any():
+                self._mu[plain] += (a * rho) * (own - self._rx_copy[plain])
         do = own - self._rx_copy
         mc = (0.5 * a) * (self._Y + self._rx_own) + (1.0 - a) * self._mid_c
         mo = (0.5 * a) * (own + self._rx_copy) + (1.0 - a) * self._mid_o

@@ -262,7 +262,10 @@ class LocalQp:
             ok = flag in (1, 2)
             if ok:  # warm start the next solve from this active set: bit 1 active, bit 2 at the lower bound
                 lam = np.asarray(info["lam"], dtype=np.float64)
-                self._sense = ((lam != 0.0).astype(np.int32) | (2 * (lam < 0.0)).astype(np.int32))
+                sense = np.zeros(lam.shape[0], dtype=np.int32)
+                sense[lam > 0.0] = 1
+                sense[lam < 0.0] = 3
+                self._sense = sense
             return np.asarray(x, dtype=np.float64), ok
         self._osqp.update(q=f)
         res = self._osqp.solve(raise_error=False)
