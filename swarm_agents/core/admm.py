@@ -433,6 +433,7 @@ class AdmmAgent:
         if not accepted:
             return set(), omitted
         targets: tuple[str, ...]
+        rows: list[tuple[F, ...]]
         if self.variant == "one-exchange":
             rows = [(q.own, q.copies[me], q.duals.get(me, _ZERO2)) for q in accepted]
             targets = ("_rx_own", "_rx_copy", "_rx_dual")
@@ -452,7 +453,8 @@ class AdmmAgent:
         ok = np.isfinite(block).all(axis=(1, 2))
         if not ok.all():
             self.rejected += int((~ok).sum())
-            accepted = [q for q, g in zip(accepted, ok.tolist(), strict=True) if g]
+            keep: list[bool] = ok.tolist()
+            accepted = [q for q, g in zip(accepted, keep, strict=True) if g]
             block = block[ok]
         if not accepted:
             return set(), omitted
