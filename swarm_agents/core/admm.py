@@ -453,7 +453,7 @@ class AdmmAgent:
         ok = np.isfinite(block).all(axis=(1, 2))
         if not ok.all():
             self.rejected += int((~ok).sum())
-            keep: list[bool] = ok.tolist()
+            keep = [bool(g) for g in ok]
             accepted = [q for q, g in zip(accepted, keep, strict=True) if g]
             block = block[ok]
         if not accepted:
