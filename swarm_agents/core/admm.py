@@ -450,7 +450,7 @@ class AdmmAgent:
             rows = [r for r, g in zip(rows, good, strict=True) if g]
             block = _as_cube(rows, width) if rows else np.zeros((0, width, 2))
             assert block is not None
-        ok = np.isfinite(block).all(axis=(1, 2))
+        ok: NDArray[np.bool_] = np.asarray(np.isfinite(block).all(axis=(1, 2)))
         if not ok.all():
             self.rejected += int((~ok).sum())
             keep = [bool(g) for g in ok]
