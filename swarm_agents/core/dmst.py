@@ -19,6 +19,7 @@ same data and so agree. Kept out: transport, timing (the shell decides when a ro
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -83,16 +84,13 @@ class TreeProtocol:
     def _closed(self) -> bool:
         return all(n in self.records for rec in self.records.values() for n in rec.nbrs)
 
+    def _view(self) -> tuple[NodeRecord, ...]:
+        """The known records in id order: what the tree and the diameter are functions of."""
+        return tuple(self.records[n] for n in sorted(self.records))
+
     def _finish(self) -> None:
-        weights: dict[Edge, float] = {}
-        for rec in self.records.values():
-            for nb, w in zip(rec.nbrs, rec.weights, strict=True):
-                other = self.records.get(nb)
-                if other is not None and rec.node in other.nbrs and rec.node < nb:
-                    weights[(rec.node, nb)] = w
-        groups = {r.node: r.group for r in self.records.values()}
         nodes = sorted(self.records)
-        res = lct(nodes, weights, _GroupLookup(groups))
+        res = _lct_of(self._view())
         if not self.live <= set(nodes):
             res = TreeResult(res.edges, "graph_disconnected")
         self.result = res
@@ -179,21 +177,40 @@ class TreeProtocol:
 
     def diameter(self) -> int:
         """Hop diameter of the known component (every robot of it computes the same value)."""
-        nodes = sorted(self.records)
-        if len(nodes) < 2:
-            return 0
-        index = {v: k for k, v in enumerate(nodes)}
-        rows, cols = [], []
-        for rec in self.records.values():
-            for nb in rec.nbrs:
-                other = self.records.get(nb)
-                if other is not None and rec.node in other.nbrs:
-                    rows.append(index[rec.node])
-                    cols.append(index[nb])
-        g = csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(nodes), len(nodes)))
-        d = shortest_path(g, unweighted=True, directed=False)
-        finite = d[np.isfinite(d)]
-        return int(finite.max()) if finite.size else 0
+        return _diameter_of(self._view())
+
+
+# Every robot of a component computes the tree and the diameter from the same records; the robots one process
+# hosts share these caches, so the work is done once per process and step (pure functions of the records).
+@functools.lru_cache(maxsize=64)
+def _lct_of(view: tuple[NodeRecord, ...]) -> TreeResult:
+    records = {r.node: r for r in view}
+    weights: dict[Edge, float] = {}
+    for rec in view:
+        for nb, w in zip(rec.nbrs, rec.weights, strict=True):
+            other = records.get(nb)
+            if other is not None and rec.node in other.nbrs and rec.node < nb:
+                weights[(rec.node, nb)] = w
+    return lct([r.node for r in view], weights, _GroupLookup({r.node: r.group for r in view}))
+
+
+@functools.lru_cache(maxsize=64)
+def _diameter_of(view: tuple[NodeRecord, ...]) -> int:
+    if len(view) < 2:
+        return 0
+    records = {r.node: r for r in view}
+    index = {r.node: k for k, r in enumerate(view)}
+    rows, cols = [], []
+    for rec in view:
+        for nb in rec.nbrs:
+            other = records.get(nb)
+            if other is not None and rec.node in other.nbrs:
+                rows.append(index[rec.node])
+                cols.append(index[nb])
+    g = csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(view), len(view)))
+    d = shortest_path(g, unweighted=True, directed=False)
+    finite = d[np.isfinite(d)]
+    return int(finite.max()) if finite.size else 0
 
 
 class _GroupLookup(Sequence[int]):
