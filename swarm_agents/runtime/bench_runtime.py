@@ -91,12 +91,13 @@ def _collect(procs: list[Any], timeout_s: float) -> list[dict[str, Any]]:
     return list(out.values())
 
 
-_PROCESS_KEYS = ("host_core_cpu_s", "host_decode_cpu_s", "host_encode_cpu_s", "host_publish_cpu_s", "host_busy_s")
+_PROCESS_KEYS = ("host_core_cpu_s", "host_decode_cpu_s", "host_encode_cpu_s", "host_busy_s")
 
 
 def process_breakdown(run_dir: Path) -> dict[str, float]:
     """Per step, median over steps, of where robot 0's process spent its loop time (from its cumulative
-    counters): CPU inside the cores, decoding, encoding, in publish; and the loop's busy wall time."""
+    counters): CPU inside the cores, receiving (routing and decoding), encoding and publishing; and the loop's
+    busy wall time."""
     per_step: dict[str, list[float]] = {k: [] for k in _PROCESS_KEYS}
     last: dict[str, float] | None = None
     for s in read_steps(run_dir):
@@ -148,7 +149,7 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
     lines = [f"paper48 dec-lct, lockstep, seed 0; radio graph mean degree {degree:.1f}; router topology, clients",
              "",
              "| layout | steps | steps/s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | robot compute / wait ms "
-             "| swarm compute ms | robot 0's process: core / decode / encode / publish / busy ms | per-round ms "
+             "| swarm compute ms | robot 0's process: core / receive / send / busy ms | per-round ms "
              "| raw round ms | ratio | agent process RSS MB peak (private) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lay in layouts:
@@ -182,8 +183,8 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
     lines += ["", f"{n} robots. Phase times, rounds and robot compute/wait: the slowest robot of each step (median "
               "over steps); compute is thread CPU time inside the core, wait the rest of the phase (messages or a "
               "CPU); swarm compute: all robots' CPU inside the algorithm per step; robot 0's process: per step, "
-              "CPU in the cores, decoding, encoding, publishing, and the wall time its loop was busy (in memory the "
-              "one process hosts the sim too); per-round = (beacon + "
+              "CPU in the cores, receiving (routing, decoding), sending (building, encoding, publishing), and the "
+              "wall time its loop was busy (in memory the one process hosts the sim too); per-round = (beacon + "
               "tree + ADMM time) / (1 + tree rounds + ADMM rounds); raw round: "
               f"{rounds} rounds of one 200-byte message per node, each node waiting for every neighbour's, over the "
               "same processes and graph (wildcard subscriptions, as the runtime), measured right after the run; "

@@ -24,8 +24,9 @@ waiting for messages or for a CPU (``t_wait_s``); plus cumulative counters
 ``host_published`` (messages this robot published) and, on the host's lowest live robot id, ``host_bad_dropped``
 and its split per reason ``host_drop_<reason>`` (one key per reason seen so far), ``host_fault_dropped``, the
 process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``) and where its loop
-spent its time (``host_busy_s`` wall; thread CPU ``host_decode_cpu_s``, ``host_encode_cpu_s``,
-``host_publish_cpu_s``, ``host_core_cpu_s``), all cumulative.
+spent its time (``host_busy_s`` wall; thread CPU ``host_decode_cpu_s`` receiving, ``host_encode_cpu_s`` building,
+encoding and publishing, ``host_core_cpu_s`` inside the cores), all cumulative. The CPU clock is read once per
+batch of samples and once per phase of a core's turn (``time.thread_time`` is a system call, ~0.2-10 us).
 They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
 
 :meth:`AgentHost.kill` stops one local robot as if its process died (the in-memory runtime's ``--kill``): its
@@ -76,10 +77,9 @@ class HostStats:
     resyncs: int = 0
     decode_cpu_s: float = 0.0
     encode_cpu_s: float = 0.0
-    publish_cpu_s: float = 0.0
     core_cpu_s: float = 0.0
-    """Thread CPU time of the loop spent decoding received samples, building and encoding messages, in
-    ``transport.publish``, and inside the cores (cumulative, every robot of the host)."""
+    """Thread CPU time of the loop spent receiving (routing, decoding) samples, building, encoding and publishing
+    messages, and inside the cores (cumulative, every robot of the host)."""
 
 
 @dataclass
@@ -235,14 +235,15 @@ class AgentHost:
             except TimeoutError:
                 kind, sample = "", None
             t0 = time.perf_counter()
-            now = self._now_ns()
             if sample is not None:
+                cpu0 = time.thread_time()
                 if kind:
-                    self._on_sample(kind, sample, now)
+                    self._route(kind, sample)
                 while not self._inbox.empty():
                     k2, s2 = self._inbox.get_nowait()
                     if k2:
-                        self._on_sample(k2, s2, now)
+                        self._route(k2, s2)
+                self.stats.decode_cpu_s += time.thread_time() - cpu0
             for rid, dl in list(self._deadline.items()):
                 if rid in self._deadline and dl <= self._now_ns() + _CLOCK_SLACK_NS:
                     del self._deadline[rid]
@@ -251,13 +252,6 @@ class AgentHost:
             self.stats.busy_s += time.perf_counter() - t0
 
     # --------------------------------------------------------------------------------- receiving
-    def _on_sample(self, kind: str, sample: Sample, now: int) -> None:
-        cpu0 = time.thread_time()
-        try:
-            self._route(kind, sample)
-        finally:
-            self.stats.decode_cpu_s += time.thread_time() - cpu0
-
     def _route(self, kind: str, sample: Sample) -> None:
         self.stats.received += 1
         rid = keyexpr.parse_rid(sample.key, kind)  # type: ignore[arg-type]
@@ -367,13 +361,20 @@ class AgentHost:
             now = self._now_ns()
             for rid in sorted(batches):
                 if rid in self.cores:  # not killed meanwhile
-                    await self._execute(rid, self._handle(rid, batches[rid], now))
+                    await self._turn(rid, batches[rid], now)
 
     async def _feed(self, rid: int, ev: core.Event) -> None:
-        await self._execute(rid, self._handle(rid, [ev], self._now_ns()))
+        await self._turn(rid, [ev], self._now_ns())
 
-    def _handle(self, rid: int, events: list[core.Event], now_ns: int) -> list[core.Effect]:
-        """Step one core, accounting its compute time and phase changes (timing diagnostics)."""
+    async def _turn(self, rid: int, events: list[core.Event], now_ns: int) -> None:
+        """One core's turn: step it, then send what it produced."""
+        effects, cpu0 = self._handle(rid, events, now_ns)
+        await self._execute(rid, effects)
+        self.stats.encode_cpu_s += time.thread_time() - cpu0
+
+    def _handle(self, rid: int, events: list[core.Event], now_ns: int) -> tuple[list[core.Effect], float]:
+        """Step one core, accounting its compute time and phase changes (timing diagnostics); returns the
+        effects and the thread CPU clock when the core returned."""
         c = self.cores[rid]
         t0, cpu0 = time.perf_counter(), time.thread_time()
         effects = c.handle_many(events, now_ns)  # runs every round the batch completes (AgentCore._advance)
@@ -387,7 +388,7 @@ class AgentHost:
             clock.phase, clock.since = c.phase, t0
         clock.compute_s += cpu1 - cpu0
         self.stats.core_cpu_s += cpu1 - cpu0
-        return effects
+        return effects, cpu1
 
     # ----------------------------------------------------------------------------------- sending
     async def _execute(self, rid: int, effects: list[core.Effect]) -> None:
@@ -405,25 +406,18 @@ class AgentHost:
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
             elif isinstance(eff, core.Publish):
-                cpu0 = time.thread_time()
                 if isinstance(eff.body, core.BeaconOut):
                     msg, key = conv.beacon_to_wire(rid, eff.body), keyexpr.beacon(self.ns, rid)
                 elif eff.kind == "tree":
                     msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)  # type: ignore[arg-type]
                 else:
                     msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
-                self.stats.encode_cpu_s += time.thread_time() - cpu0
                 await self._publish(key, msg)
                 self.stats.published += 1
                 self.stats.published_by[rid] += 1
 
     async def _publish(self, key: str, msg: wire.Message) -> None:
-        cpu0 = time.thread_time()
-        payload = codec.encode(msg)
-        cpu1 = time.thread_time()
-        await self.transport.publish(key, payload, QoS.PROTOCOL)
-        self.stats.encode_cpu_s += cpu1 - cpu0
-        self.stats.publish_cpu_s += time.thread_time() - cpu1
+        await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
 
     def _with_host_diag(self, rid: int, eff: core.CommandOut) -> core.CommandOut:
         clock = self._clocks[rid]
@@ -434,8 +428,7 @@ class AgentHost:
             diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
-                        host_encode_cpu_s=self.stats.encode_cpu_s, host_publish_cpu_s=self.stats.publish_cpu_s,
-                        host_core_cpu_s=self.stats.core_cpu_s)
+                        host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s)
         return dataclasses.replace(eff, diag=diag)
 
 
