@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .admm import _STATUS_RANK, AdmmAgent, AdmmPacket, AdmmResult, AdmmStatus, AdmmWarm
+from .admm import AdmmAgent, AdmmPacket, AdmmResult, AdmmStatus, AdmmWarm
+from .admm_types import _STATUS_RANK
 from .config import AdmmVariant, ControlConfig
 from .localqp import LocalProblem
 from .problem import RowSet
