@@ -1,7 +1,8 @@
 """``swarm bench runtime``: steps per second of the Zenoh runtime against the raw Zenoh exchange round.
 
 Measured in one run, on this machine: paper48 dec-lct (lockstep) with 48 single-agent processes, with the
-48 agents packed in 4 processes, and over the in-memory bus (one process, no transport); the per-step
+48 agents packed in 4 processes (with and without bundles, :mod:`transport.bundle`), and over the in-memory
+bus (one process, no transport); the per-step
 breakdown from the agents' timing diagnostics (beacon, tree rounds, ADMM iterations, compute vs waiting,
 median over steps of the swarm's slowest robot); the raw exchange round (:mod:`exchange`) among the same
 number of processes with the same neighbour graph (paper48's radio graph at step 0), and the ratio of our
@@ -35,6 +36,7 @@ class Layout:
     label: str
     per_process: int | None  # None: in-memory bus
     steps: int
+    bundle: bool = True
 
 
 def radio_graph(scenario: str) -> dict[int, list[int]]:
@@ -145,6 +147,7 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
     n = len(graph)
     degree = statistics.mean(len(v) for v in graph.values())
     layouts = [Layout("48 agent processes", 1, max(3, steps // 2)), Layout("48 agents in 4 processes", 12, steps),
+               Layout("48 agents in 4 processes, --no-bundle", 12, steps, bundle=False),
                Layout("in-memory bus (1 process)", None, steps)]
     lines = [f"paper48 dec-lct, lockstep, seed 0; radio graph mean degree {degree:.1f}; router topology, clients",
              "",
@@ -152,6 +155,7 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
              "| swarm compute ms | robot 0's process: core / receive / send / busy ms | per-round ms "
              "| raw round ms | ratio | agent process RSS MB peak (private) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    raws: dict[int, dict[str, float]] = {}
     for lay in layouts:
         with tempfile.TemporaryDirectory(prefix="swarm-bench-run-") as tmp:
             out = Path(tmp) / "run"
@@ -161,7 +165,7 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
             if lay.per_process is None:
                 summary = run_memory(opts)
             else:
-                summary = run_zenoh(opts, LaunchOptions(agents_per_process=lay.per_process))
+                summary = run_zenoh(opts, LaunchOptions(agents_per_process=lay.per_process, bundle=lay.bundle))
             total_s = time.perf_counter() - t0
             b = breakdown(out)
             pb = process_breakdown(out)
@@ -169,7 +173,9 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
         rate = lay.steps / wall
         raw_ms, ratio = "-", "-"
         if lay.per_process is not None:
-            raw = raw_exchange(graph, lay.per_process, rounds, selective=False)
+            if lay.per_process not in raws:
+                raws[lay.per_process] = raw_exchange(graph, lay.per_process, rounds, selective=False)
+            raw = raws[lay.per_process]
             raw_ms = f"{raw['round_s'] * 1e3:.2f}"
             ratio = f"{b['per_round'] / raw['round_s']:.1f}x"
         rss, anon = summary.get("agent_peak_rss_mb"), summary.get("agent_rss_anon_mb")
