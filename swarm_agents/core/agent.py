@@ -13,7 +13,8 @@ measurement and what in-range neighbours send. One control step runs through fou
    round budget is spent; the handshake picks the enforced incident edges (previous tree on fallback).
 3. ``admm``: C-ADMM (:mod:`admm`) over the robot's pair rows (S-LIN with every mutual neighbour, C-BOX with
    enforced tree partners, O-LIN, 8-gon); a neighbour that does not list us back is handled by the
-   half-split row. Rounds end when all live partners' packets arrived or the deadline passed.
+   half-split row, one whose beacon was lost (a silent neighbour) and a dead robot by a row on our control
+   alone. Rounds end when all live partners' packets arrived or the deadline passed.
 4. ``done``: publish the command with the step's diagnostics; wait for the next observation.
 
 Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
@@ -160,6 +161,7 @@ class _StepState:
     timeouts: int = 0
     half_split: int = 0
     static_bodies: int = 0
+    silent: int = 0
 
 
 class AgentCore:
@@ -367,11 +369,12 @@ class AgentCore:
         assert proto is not None
         if self.spec.tree != "lct":  # fixed structures: the first step's tree/graph, kept
             return self._start_admm(s)
-        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+        if self._tree_over(s):
             return self._start_admm(s)
         r = proto.round
         got = {k: v for k, v in self._tree_buf.get(r, {}).items()}
-        needed = [j for j in proto.waiting_for() if j not in self.lost]
+        gone = self._left_tree()
+        needed = [j for j in proto.waiting_for() if j not in gone]
         if not all(j in got for j in needed) and not self._expired(s):
             return []
         # late messages of earlier rounds still carry records: absorb the newest per sender
@@ -381,9 +384,28 @@ class AgentCore:
         self._tree_buf.pop(r, None)
         proto.on_round(got)
         s.tree_rounds += 1
-        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+        if self._tree_over(s):
             return self._start_admm(s)
         return self._tree_send(s)
+
+    def _left_tree(self) -> set[int]:
+        """Robots that will send no more tree messages this step and have none buffered here: lost peers, and
+        those whose C-ADMM packet of this step arrived after all their tree messages were absorbed."""
+        unread = {snd for buf in self._tree_buf.values() for snd in buf}
+        return ({snd for buf in self._admm_buf.values() for snd in buf} - unread) | self.lost
+
+    def _tree_over(self, s: _StepState) -> bool:
+        """Done, out of budget, or complete (and said so) with every neighbour still counted as incomplete
+        gone from the protocol (``_left_tree``): its final tree message was lost and it sends no other, so
+        the rest of the budget would be spent waiting a round deadline per round for nothing."""
+        proto = s.tree
+        assert proto is not None
+        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+            return True
+        if not (proto.complete and proto.sent_complete):
+            return False
+        gone = self._left_tree()
+        return all(j in gone for j in proto.waiting_for())
 
     def _enforced_edges(self, s: _StepState) -> tuple[Edge, ...]:
         proto = s.tree
@@ -467,26 +489,38 @@ class AgentCore:
                 out[j] = b
         return out
 
-    def _with_static_bodies(self, s: _StepState, rows: problem.RowSet) -> problem.RowSet:
-        """A dead robot's safety row with its control fixed at zero: the whole row is ours (theta = 1, 3.5).
+    def _silent_neighbours(self, s: _StepState) -> dict[int, BeaconIn]:
+        """Live radio neighbours whose beacon of this step did not arrive (lost) but an earlier one did. They
+        may not have heard us either, so no safety row couples us this step: we keep clear of them alone."""
+        return {j: self.last_beacons[j] for j in self._radio(s) if j not in s.beacons and j in self.last_beacons}
 
-        Its position is its last beacon's estimate moved towards us by one step of motion (it applied one more
-        command before the sim froze it), with that beacon's covariance."""
+    def _with_static_bodies(self, s: _StepState, rows: problem.RowSet) -> problem.RowSet:
+        """Safety rows on our control alone (theta = 1, 3.5) with robots we cannot couple with this step.
+
+        A dead robot: its last beacon's estimate moved towards us by one step of motion (it applied one more
+        command before the sim froze it), with that beacon's covariance. A silent live neighbour
+        (``_silent_neighbours``): its last beacon's estimate moved towards us by the motion it may have made
+        since then and during this step (alpha * dt per step), its control taken as zero; at most half the
+        distance, so the row stays a separation row."""
         bodies = self._dead_bodies(s)
-        if not bodies:
+        silent = self._silent_neighbours(s)
+        if not bodies and not silent:
             return rows
         assert s.x_hat is not None and s.cov is not None
         x = np.full((self.n, 2), np.nan)
         c = np.full((self.n, 2, 2), np.nan)
         x[self.rid], c[self.rid] = s.x_hat, s.cov
         step_m = self.cfg.alpha_mps * self.cfg.dt_s
-        for j, b in bodies.items():
+        shifts = {j: step_m for j in bodies}
+        shifts.update({j: step_m * (s.step - b.step + 1) for j, b in silent.items()})
+        for j, b in {**bodies, **silent}.items():
             d = s.x_hat - b.x_hat
             nrm = float(np.hypot(d[0], d[1]))
-            x[j] = b.x_hat + (d / nrm * min(step_m, 0.5 * nrm) if nrm > 0 else 0.0)
+            x[j] = b.x_hat + (d / nrm * min(shifts[j], 0.5 * nrm) if nrm > 0 else 0.0)
             c[j] = b.cov
         s.static_bodies = len(bodies)
-        return self._with_own_share(rows, x, c, list(bodies), theta=1.0)
+        s.silent = len(silent)
+        return self._with_own_share(rows, x, c, sorted(shifts), theta=1.0)
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm
@@ -528,6 +562,7 @@ class AgentCore:
             "tree_edges_incident": float(len(s.enforced)),
             "half_split_partners": float(len(res.half_split_partners) + s.half_split),
             "static_bodies": float(s.static_bodies),
+            "silent_neighbours": float(s.silent),
             "anchored": float(res.applied == "anchored"),
             "infeasible": float(res.status == "local_infeasible"),
             "timeouts": float(s.timeouts),

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from . import problem
 from .config import ControlConfig, MethodSpec
 from .qp import CentralQp, QpStatus
-from .tree import Edge, TreeStatus, choose_tree, lct
+from .tree import Edge, TreeStatus, component_trees
 
 F = NDArray[np.float64]
 
@@ -55,10 +55,9 @@ class CentralPlanner:
             self.tree = tuple(edges)
             return self.tree, "ok", False
         weights = problem.edge_weights(self.cfg, self.spec, edges, x_hat, cov, u_nom)
-        result = lct(list(live), weights, self.groups)
-        chosen, fell_back = choose_tree(result, self.tree)
+        chosen, status, fell_back = component_trees(list(live), weights, self.groups, self.tree)
         self.tree = chosen
-        return chosen, result.status, fell_back
+        return chosen, status, fell_back
 
     def plan(self, x_hat: F, cov: F, targets: F, links: Iterable[Edge] | None,
              live: Sequence[int] | None = None) -> Plan:

@@ -7,14 +7,26 @@ round a robot broadcasts the records that some neighbour still lacks (each messa
 the sender already has, so a lost message is repaired by the next round's retransmission). An edge exists
 iff both endpoints list each other. A robot's knowledge is *closed* when every node named in a record it
 holds has its record too: it then holds its whole connected component, which takes eccentricity rounds, at
-most the graph diameter. It then runs :func:`tree.lct` on the component, exactly as the central planner
-does, so every robot ends with the identical tree (the key is unique). If the component is not the whole
-live swarm, or a subgroup is split, the status says so and the previous tree stays enforced (4.3).
+most the graph diameter. It then runs :func:`tree.lct` on its *component* (the robots it reaches over edges,
+i.e. mutual listings), exactly as the central planner does, so every robot of a component ends with the
+identical tree (the key is unique). If the component is not the whole live swarm the status says so
+(``graph_disconnected``); if a subgroup is split inside it, the previous tree stays enforced (4.3).
+
+Component trees (our addition to 4.3, for message loss). A component smaller than the live swarm is what a
+robot sees when beacons are lost (an edge needs both endpoints to have heard each other), far more often than
+a truly split graph: at 30 % loss on paper48 some robot is missing from every view at nearly every step. Keeping
+the whole previous tree there freezes it, and at step 0 (no previous tree) enforces nothing at all, for the
+whole run. So a robot whose component has a valid LCT adopts that tree's incident edges and keeps its previous
+tree edges to robots outside the component. Over all robots that enforces every component's LCT plus the
+previous tree's edges between components: if the previous tree spanned the swarm (and each subgroup), so does
+the result (contract each component: the previous tree connects the contracted graph); at step 0 it is a
+spanning forest, one tree per component.
 
 Edge-membership handshake (5, rules 1-3): a robot's final message carries the tree edges it adopted. An
-incident edge is enforced iff (it is in the new tree and both endpoints adopted it) or (it was in the
-previous tree and not both endpoints completed the protocol). Both endpoints evaluate this rule on the
-same data and so agree. Kept out: transport, timing (the shell decides when a round is over).
+incident edge to a robot of its component is enforced iff (it is in the new tree and both endpoints adopted
+it) or (it was in the previous tree and not both endpoints completed the protocol); an incident previous
+edge to a robot outside the component stays. Both endpoints evaluate this rule on the same data and so agree.
+Kept out: transport, timing (the shell decides when a round is over).
 """
 
 from __future__ import annotations
@@ -67,6 +79,10 @@ class TreeProtocol:
     round: int = 0
     result: TreeResult | None = None
     adopted: tuple[Edge, ...] = ()
+    component: frozenset[int] = frozenset()
+    """Once complete: the robots this one reaches over edges of its view (itself included)."""
+    component_ok: bool = False
+    """Once complete: the component's LCT is valid (it spans the component and each subgroup in it)."""
     sent_complete: bool = False
     records_sent: int = 0
 
@@ -89,12 +105,14 @@ class TreeProtocol:
         return tuple(self.records[n] for n in sorted(self.records))
 
     def _finish(self) -> None:
-        nodes = sorted(self.records)
-        res = _lct_of(self._view())
-        if not self.live <= set(nodes):
+        comp = _component_of(self._view(), self.rid)
+        res = _lct_of(comp)
+        self.component = frozenset(r.node for r in comp)
+        self.component_ok = res.status == "ok"
+        if not self.live <= self.component:
             res = TreeResult(res.edges, "graph_disconnected")
         self.result = res
-        if res.status == "ok":
+        if self.component_ok:
             self.adopted = tuple(e for e in res.edges if self.rid in e)
 
     def outgoing(self) -> TreeRound:
@@ -147,19 +165,24 @@ class TreeProtocol:
 
         ``heard``: robots whose beacon arrived this step. A previous tree edge to a heard robot that is no
         longer a graph neighbour (measured distance > R_c) stays enforced while the new tree is not agreed
-        (4.3 fallback, 9a: its connectivity rows only); it is dropped once this robot holds a valid new tree.
+        (4.3 fallback, 9a: its connectivity rows only); it is dropped once this robot holds a valid tree of
+        a component that robot belongs to. A previous edge to a robot outside that component stays (see the
+        module docstring: component trees).
         """
         prev = {e for e in self.previous if self.rid in e}
         new = set(self.adopted)
-        new_ok = self.result is not None and self.result.status == "ok"
+        ok = self.component_ok
+        nbrs = set(self.neighbours)
         out: set[Edge] = set()
-        if not new_ok:
-            nbrs = set(self.neighbours)
-            out.update(canonical(self.rid, j) for j in heard
-                       if j not in nbrs and canonical(self.rid, j) in prev)
+        # previous edges this step's tree cannot replace: every one while no valid tree is held, else those
+        # leaving the component (beyond R_c by the measurements, or heard one-way)
+        outside = (set(heard) | nbrs) - self.component if ok else set(heard) - nbrs
+        out.update(e for j in outside if (e := canonical(self.rid, j)) in prev)
         for nb in self.neighbours:
+            if ok and nb not in self.component:
+                continue
             e = canonical(self.rid, nb)
-            both_complete = new_ok and self.neighbour_complete.get(nb, False)
+            both_complete = ok and self.neighbour_complete.get(nb, False)
             partner_new = self.neighbour_adopted.get(nb, frozenset())
             if (e in new and e in partner_new) or (e in prev and not both_complete):
                 out.add(e)
@@ -192,6 +215,24 @@ def _lct_of(view: tuple[NodeRecord, ...]) -> TreeResult:
             if other is not None and rec.node in other.nbrs and rec.node < nb:
                 weights[(rec.node, nb)] = w
     return lct([r.node for r in view], weights, _GroupLookup({r.node: r.group for r in view}))
+
+
+@functools.lru_cache(maxsize=64)
+def _component_of(view: tuple[NodeRecord, ...], rid: int) -> tuple[NodeRecord, ...]:
+    """The records of the robots ``rid`` reaches over edges of ``view`` (an edge: both list each other), in
+    id order. A record heard one way only (its robot lists a neighbour that does not list it back) is in the
+    view but not in the component."""
+    records = {r.node: r for r in view}
+    seen = {rid}
+    stack = [rid]
+    while stack:
+        rec = records[stack.pop()]
+        for nb in rec.nbrs:
+            other = records.get(nb)
+            if nb not in seen and other is not None and rec.node in other.nbrs:
+                seen.add(nb)
+                stack.append(nb)
+    return tuple(records[n] for n in sorted(seen))
 
 
 @functools.lru_cache(maxsize=64)

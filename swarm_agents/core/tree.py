@@ -91,3 +91,38 @@ def choose_tree(result: TreeResult, previous: tuple[Edge, ...] | None) -> tuple[
     if result.status == "ok" or previous is None:
         return result.edges, result.status != "ok"
     return previous, True
+
+
+def component_trees(nodes: Sequence[int], weights: dict[Edge, float], groups: Sequence[int],
+                    previous: tuple[Edge, ...] | None) -> tuple[tuple[Edge, ...], TreeStatus, bool]:
+    """The tree to enforce with component trees (the central form of what :mod:`dmst` agents do).
+
+    A connected graph: its LCT (or, with a split subgroup, the previous tree: 4.3). A disconnected one: the
+    LCT of every component where it is valid, the previous edges inside the other components and the
+    previous edges between components (so a previous tree that spanned the swarm and each subgroup still
+    does, contracted over the components). With no previous tree (``None``, step 0) a component without a
+    valid LCT gets its partial forest, as :func:`choose_tree` does (the agents enforce nothing there: they
+    cannot tell step 0 from an empty previous tree). Returns (edges, status of the whole graph, fell_back).
+    """
+    whole = lct(nodes, weights, groups)
+    if whole.status != "graph_disconnected":
+        edges, fell_back = choose_tree(whole, previous)
+        return edges, whole.status, fell_back
+    prev = previous or ()
+    uf = _UnionFind(nodes)
+    for i, j in weights:
+        if i in uf.parent and j in uf.parent:
+            uf.union(i, j)
+    members: dict[int, list[int]] = {}
+    for v in nodes:
+        members.setdefault(uf.find(v), []).append(v)
+    chosen: set[Edge] = set()
+    for comp in members.values():
+        inside = set(comp)
+        res = lct(comp, {e: w for e, w in weights.items() if e[0] in inside and e[1] in inside}, groups)
+        if res.status == "ok" or previous is None:  # no previous tree (step 0): the partial forest, as above
+            chosen.update(res.edges)
+        else:
+            chosen.update(e for e in prev if e[0] in inside and e[1] in inside)
+    chosen.update(e for e in prev if e[0] in uf.parent and e[1] in uf.parent and uf.find(e[0]) != uf.find(e[1]))
+    return tuple(sorted(chosen)), "graph_disconnected", True

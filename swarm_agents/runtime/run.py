@@ -218,7 +218,7 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
         await planner.start()
         workers = [asyncio.create_task(planner.run(p.steps))]
     try:
-        records = await sim.run()
+        records = await _until_done(sim.run(), workers)
     finally:
         for host in hosts:
             host.stop()
@@ -242,6 +242,29 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
                   "peers_lost": int(sum(h.stats.peers_lost for h in hosts)), "agent_hosts": len(hosts)},
     }
     return records, stats
+
+
+class AgentCrashed(RuntimeError):
+    """An agent host or the planner raised: the run stops there rather than go on with robots silent."""
+
+
+async def _until_done(sim_run: Any, workers: list[asyncio.Task[None]]) -> list[StepRecord]:
+    """Await the sim's run; if a worker (agent host, planner) fails first, cancel the sim and raise
+    :class:`AgentCrashed` with the worker's exception as its cause (before, the failure was swallowed at
+    shutdown and the sim applied u = 0 to the dead robots for the rest of the run)."""
+    sim_task: asyncio.Task[list[StepRecord]] = asyncio.ensure_future(sim_run)
+    pending: set[asyncio.Future[Any]] = {sim_task, *workers}
+    while not sim_task.done():
+        done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+        for task in done:
+            if task is sim_task or task.cancelled() or task.exception() is None:
+                continue
+            sim_task.cancel()
+            with contextlib_suppress():
+                await sim_task
+            exc = task.exception()
+            raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
+    return sim_task.result()
 
 
 class contextlib_suppress:

@@ -90,3 +90,69 @@ def test_batched_delivery_gives_the_same_commands_without_deadlines(seed: int) -
     for k, (a, b) in enumerate(zip(reference, batched, strict=True)):
         for r in range(N_ROBOTS):
             assert np.array_equal(a[r], b[r]), f"step {k} robot {r}: {a[r]} != {b[r]}"
+
+
+def _lossy_step(cores: dict[int, core.AgentCore], obs: Observation, nbrs: list[list[int]],
+                lose: object) -> dict[int, core.CommandOut]:
+    """Step 0 on a network that loses the messages ``lose(sender, receiver, publish)`` says; when nothing is in
+    flight, the clock jumps to the earliest deadline and those robots get a Tick."""
+    inbox: dict[int, deque[core.Event]] = {r: deque() for r in cores}
+    wake: dict[int, int] = {}
+    commands: dict[int, core.CommandOut] = {}
+    now = 0
+    alive = tuple(sorted(cores))
+
+    def apply(rid: int, effects: list[core.Effect]) -> None:
+        for eff in effects:
+            if isinstance(eff, core.CommandOut):
+                commands[rid] = eff
+                wake.pop(rid, None)
+            elif isinstance(eff, core.WakeAt):
+                wake[rid] = eff.now_ns
+            elif isinstance(eff, core.Publish):
+                for j in nbrs[rid]:
+                    if not (callable(lose) and lose(rid, j, eff)):
+                        inbox[j].append(_event(0, rid, eff))
+
+    for r, c in cores.items():
+        apply(r, c.handle_many([core.ObsIn(0, obs.measured[r], obs.cov[r], obs.targets[r], alive),
+                                core.LinksIn(0, tuple(nbrs[r]))], now_ns=now))
+    while len(commands) < len(cores):
+        if any(inbox.values()):
+            for r in sorted(inbox):
+                if inbox[r]:
+                    apply(r, cores[r].handle(inbox[r].popleft(), now_ns=now))
+            continue
+        now = min(t for r, t in wake.items() if r not in commands)
+        for r in sorted(r for r, t in wake.items() if t <= now and r not in commands):
+            apply(r, cores[r].handle(core.Tick(now), now_ns=now))
+    return commands
+
+
+def test_a_lost_final_tree_message_does_not_hold_the_robot_for_the_whole_round_budget() -> None:
+    """Robot j's last tree message (the one saying it is complete) never reaches robot i. j, with all its
+    neighbours complete, goes on to C-ADMM and sends no more tree messages; i must notice (j's ADMM packet
+    arrived) and go on too, not wait a round deadline per round until the budget of 60 is spent. Reference: the
+    same swarm on a perfect network (tree rounds per robot) and the budget."""
+    scenario = load_scenario("paper48").with_overrides(robots=N_ROBOTS, steps=1)
+    cfg = control_config(scenario)
+    groups = [int(g) for g in group_of(scenario)]
+    world = World(scenario, seed=3)
+    obs, nbrs = world.observe(), neighbors_of(world.radio_links(), N_ROBOTS)
+
+    def swarm() -> dict[int, core.AgentCore]:
+        return {r: core.AgentCore(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
+
+    perfect = _lossy_step(swarm(), obs, nbrs, None)
+    i = max(range(N_ROBOTS), key=lambda r: len(nbrs[r]))
+    j = nbrs[i][0]
+
+    def lose(sender: int, receiver: int, pub: core.Publish) -> bool:
+        return sender == j and receiver == i and pub.kind == "tree" and pub.body.complete  # type: ignore[union-attr]
+
+    lossy = _lossy_step(swarm(), obs, nbrs, lose)
+    assert cfg.tree_round_budget >= 20
+    rounds_i = lossy[i].diag["tree_rounds"]
+    assert rounds_i <= perfect[i].diag["tree_rounds"] + 2 < cfg.tree_round_budget
+    assert lossy[i].diag["timeouts"] <= 2
+    assert lossy[j].diag["tree_rounds"] == perfect[j].diag["tree_rounds"]

@@ -14,11 +14,11 @@ from collections.abc import Callable
 import networkx as nx
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from swarm_agents.core.dmst import NodeRecord, TreeProtocol, TreeRound, flood_sync
-from swarm_agents.core.tree import lct
+from swarm_agents.core.tree import component_trees, lct
 
 Instance = tuple[list[NodeRecord], dict[tuple[int, int], float], list[int]]
 
@@ -198,3 +198,138 @@ def test_radio_only_links_leave_the_tree_of_a_connected_graph_unchanged(seed: in
     assert all(p.done for p in protos.values())
     if ref.status == "ok":
         assert all(p.full_tree() == ref.edges for p in protos.values())
+
+
+# ----------------------------------------------------------------------------- component trees (lost beacons)
+def grouped(n: int, seed: int, k: int = 3) -> Instance:
+    """``geometric`` with connected subgroups, as in the scenarios: a multi-source BFS from ``k`` random robots
+    labels each robot with its BFS parent's group (so every group is connected in the graph)."""
+    recs, w, _ = geometric(n, seed)
+    g = graph(w, n)
+    rng = random.Random(seed)
+    label: dict[int, int] = {}
+    frontier = []
+    for grp, v in enumerate(rng.sample(range(n), k)):
+        label[v] = grp
+        frontier.append(v)
+    while frontier:
+        nxt = []
+        for v in frontier:
+            for u in sorted(g[v]):
+                if u not in label:
+                    label[u] = label[v]
+                    nxt.append(u)
+        frontier = nxt
+    groups = [label.get(v, 0) for v in range(n)]
+    return [NodeRecord(r.node, groups[r.node], r.nbrs, r.weights) for r in recs], w, groups
+
+
+def _cut(recs: list[NodeRecord], edges: set[tuple[int, int]]) -> list[NodeRecord]:
+    """The records with ``edges`` gone at both ends (both beacons lost), weights kept for the rest."""
+    out = []
+    for r in recs:
+        keep = [(j, wt) for j, wt in zip(r.nbrs, r.weights, strict=True)
+                if (min(r.node, j), max(r.node, j)) not in edges]
+        out.append(NodeRecord(r.node, r.group, tuple(j for j, _ in keep), tuple(wt for _, wt in keep)))
+    return out
+
+
+def _enforced_graph(protos: dict[int, TreeProtocol], heard: dict[int, set[int]]) -> set[tuple[int, int]]:
+    """Union of the robots' enforced edges; asserts both endpoints of every edge agree."""
+    per = {rid: set(p.enforced(heard=heard[rid])) for rid, p in protos.items()}
+    union = set().union(*per.values())
+    for i, j in union:
+        assert (i, j) in per[i] and (i, j) in per[j], f"endpoints disagree on {(i, j)}"
+    return union
+
+
+def _expected(recs: list[NodeRecord], previous: tuple[tuple[int, int], ...], groups: list[int],
+              w: dict[tuple[int, int], float]) -> set[tuple[int, int]]:
+    """Reference, from networkx and the central lct: every component's LCT where it is valid (else the previous
+    edges inside it), plus the previous edges between components."""
+    g = nx.Graph()
+    g.add_nodes_from(r.node for r in recs)
+    g.add_edges_from((r.node, j) for r in recs for j in r.nbrs)
+    comp = {v: k for k, c in enumerate(nx.connected_components(g)) for v in c}
+    out: set[tuple[int, int]] = set()
+    for c in nx.connected_components(g):
+        res = lct(sorted(c), {e: wt for e, wt in w.items() if g.has_edge(*e) and e[0] in c}, groups)
+        out |= set(res.edges) if res.status == "ok" else {e for e in previous if e[0] in c and e[1] in c}
+    out |= {e for e in previous if comp[e[0]] != comp[e[1]]}
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_step_zero_enforces_each_components_tree(seed: int) -> None:
+    """No previous tree and a disconnected graph: every robot of a component with a valid LCT enforces that
+    tree's incident edges (before component trees, nothing at all was enforced for the whole run)."""
+    a, wa, ga = geometric(8, seed)
+    b, wb, gb = geometric(8, seed + 100)
+    recs = a + [NodeRecord(r.node + 8, r.group, tuple(j + 8 for j in r.nbrs), r.weights) for r in b]
+    w = {**wa, **{(i + 8, j + 8): v for (i, j), v in wb.items()}}
+    groups = ga + gb
+    protos = flood_sync(recs, range(16), budget=64)
+    got = _enforced_graph(protos, {r: set() for r in range(16)})
+    assert got == _expected(recs, (), groups, w)
+    for c in nx.connected_components(graph(w, 16)):
+        if lct(sorted(c), {e: v for e, v in w.items() if e[0] in c}, groups).status == "ok":
+            assert nx.is_tree(nx.Graph(e for e in got if e[0] in c)) or len(c) == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(6, 30), cut_p=st.floats(0.0, 0.4), cut_seed=st.integers(0, 999))
+def test_lost_beacons_keep_the_swarm_and_every_subgroup_spanned(seed: int, n: int, cut_p: float,
+                                                                cut_seed: int) -> None:
+    """The previous tree spans the swarm; this step random edges are lost at both ends (their beacons did not
+    arrive), splitting the views into components. The robots enforce exactly the reference set, and (networkx)
+    it spans the swarm and each subgroup, as the previous tree did."""
+    recs, w, groups = grouped(n, seed)
+    full = lct(range(n), w, groups)
+    assume(full.status == "ok")  # a connected instance (nearly all are)
+    previous = full.edges
+    rng = random.Random(cut_seed)
+    lost = {e for e in sorted(w) if rng.random() < cut_p}
+    cut = _cut(recs, lost)
+    protos = flood_sync(cut, range(n), previous=previous, budget=4 * n)
+    heard = {r: {j for e in previous if r in e for j in e if j != r} for r in range(n)}  # in radio range
+    got = _enforced_graph(protos, heard)
+    kept_w = {e: v for e, v in w.items() if e not in lost}
+    assert got == _expected(cut, previous, groups, kept_w)
+    assert got == set(component_trees(list(range(n)), kept_w, groups, previous)[0])  # the central planner's rule
+    g = nx.Graph()
+    g.add_nodes_from(range(n))
+    g.add_edges_from(got)
+    assert nx.is_connected(g)
+    for grp in set(groups):
+        members = [v for v in range(n) if groups[v] == grp]
+        assert nx.is_connected(g.subgraph(members)) or len(members) == 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_robot_heard_one_way_leaves_the_others_their_component_tree(seed: int) -> None:
+    """Robot x lists y but y lost x's beacon: x's record reaches the others through the robots that list it,
+    yet x is in no component with them. They still adopt their component's tree; x and y keep their previous
+    edge at both ends."""
+    recs, w, groups = grouped(20, seed)
+    full = lct(range(20), w, groups)
+    assert full.status == "ok"
+    previous = full.edges
+    x = next(v for v in range(20) if sum(v in e for e in previous) == 1)  # a leaf of the previous tree
+    y = next(j for e in previous if x in e for j in e if j != x)
+    # y and every other robot lost x's beacons; x heard them all (x lists its neighbours, nobody lists x)
+    cut = [r if r.node == x else NodeRecord(r.node, r.group, tuple(j for j in r.nbrs if j != x),
+                                            tuple(wt for j, wt in zip(r.nbrs, r.weights, strict=True) if j != x))
+           for r in recs]
+    radio = {r.node: set(recs[r.node].nbrs) for r in recs}
+    protos = flood_sync(cut, range(20), previous=previous, budget=80, radio=radio)
+    rest = [v for v in range(20) if v != x]
+    assert all(protos[v].component == frozenset(rest) for v in rest)
+    heard = {r: {j for e in previous if r in e for j in e if j != r} for r in range(20)}
+    got = _enforced_graph(protos, heard)
+    ref_rest = lct(rest, {e: v for e, v in w.items() if x not in e}, groups)
+    assert ref_rest.status == "ok"  # x was a leaf: the rest stays connected, every subgroup too
+    assert got == set(ref_rest.edges) | {canonical_edge(x, y)}
+
+
+def canonical_edge(i: int, j: int) -> tuple[int, int]:
+    return (min(i, j), max(i, j))

@@ -136,3 +136,27 @@ def test_a_lossy_in_memory_run_is_reproducible(tmp_path: Path) -> None:
     rows = [(tmp_path / d / "metrics.csv").read_text().splitlines() for d in ("a", "b")]
     strip = [[",".join(c for i, c in enumerate(r.split(",")) if i != 11) for r in rs] for rs in rows]  # step_wall_s
     assert strip[0] == strip[1]
+
+
+def test_an_agent_that_raises_stops_the_run_with_its_exception(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before, a failing agent host was swallowed at shutdown and the sim went on applying u = 0 to every robot
+    it held (a closed-loop run once lost its last 30 steps that way, silently). Reference: the step the fault
+    was injected at, and the rows written before it."""
+    from swarm_agents.core import agent as core_agent
+    from swarm_agents.runtime.run import AgentCrashed
+
+    real = core_agent.AgentCore.handle_many
+
+    def failing(self: core_agent.AgentCore, events: Any, now_ns: int | None = None) -> Any:
+        if self.rid == 3 and any(getattr(e, "step", -1) == 2 for e in events):
+            raise RuntimeError("injected failure of robot 3 at step 2")
+        return real(self, events, now_ns)
+
+    monkeypatch.setattr(core_agent.AgentCore, "handle_many", failing)
+    out = tmp_path / "run"
+    with pytest.raises(AgentCrashed, match="injected failure of robot 3 at step 2") as info:
+        run_memory(RunOptions(scenario="small8", steps=6, out=out, progress=False, transport="memory"))
+    assert isinstance(info.value.__cause__, RuntimeError)
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2  # header, steps 0 and 1
