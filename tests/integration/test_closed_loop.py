@@ -17,7 +17,10 @@ import pytest
 from sim_server.rundir import load_metrics_csv
 from swarm_agents.runtime.run import RunOptions, run_memory
 
-pytestmark = pytest.mark.slow
+# A 250-step dec-lct run takes about 12.5 min alone on this 2-core machine (more when it is shared); the suite's
+# 900 s per-test timeout (pyproject) fired inside the agent host in the middle of such a run, which the runner
+# then reported as a crashed agent. These tests get 45 min each.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(2700)]
 
 
 def _run(tmp: Path, **kw: Any) -> tuple[dict[str, Any], list[Any]]:
