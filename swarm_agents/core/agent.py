@@ -373,8 +373,7 @@ class AgentCore:
             return self._start_admm(s)
         r = proto.round
         got = {k: v for k, v in self._tree_buf.get(r, {}).items()}
-        gone = self._left_tree()
-        needed = [j for j in proto.waiting_for() if j not in gone]
+        needed = [j for j in proto.waiting_for() if j not in self.lost]
         if not all(j in got for j in needed) and not self._expired(s):
             return []
         # late messages of earlier rounds still carry records: absorb the newest per sender
@@ -395,14 +394,17 @@ class AgentCore:
         return ({snd for buf in self._admm_buf.values() for snd in buf} - unread) | self.lost
 
     def _tree_over(self, s: _StepState) -> bool:
-        """Done, out of budget, or complete (and said so) with every neighbour still counted as incomplete
-        gone from the protocol (``_left_tree``): its final tree message was lost and it sends no other, so
-        the rest of the budget would be spent waiting a round deadline per round for nothing."""
+        """Done, out of budget, or (after a round deadline fired) complete and said so, with every neighbour
+        still counted as incomplete gone from the protocol (``_left_tree``): its final tree message was lost
+        and it sends no other, so the rest of the budget would be spent waiting a deadline per round."""
         proto = s.tree
         assert proto is not None
         if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
             return True
-        if not (proto.complete and proto.sent_complete):
+        # only once a round deadline has fired this step: tree messages and C-ADMM packets travel on different
+        # keys and may arrive in either order, so on a network that loses nothing the robot waits for the
+        # tree message, which keeps a lockstep run the same function of the seed over Zenoh and in memory
+        if s.timeouts == 0 or not (proto.complete and proto.sent_complete):
             return False
         gone = self._left_tree()
         return all(j in gone for j in proto.waiting_for())
