@@ -513,16 +513,16 @@ class AgentCore:
         c = np.full((self.n, 2, 2), np.nan)
         x[self.rid], c[self.rid] = s.x_hat, s.cov
         step_m = self.cfg.alpha_mps * self.cfg.dt_s
-        shifts = {j: step_m for j in bodies}
-        shifts.update({j: step_m * (s.step - b.step + 1) for j, b in silent.items()})
-        for j, b in {**bodies, **silent}.items():
+        moved = {j: (b, step_m) for j, b in bodies.items()}  # robot -> (last beacon, motion towards us)
+        moved.update({j: (b, step_m * (s.step - b.step + 1)) for j, b in silent.items()})
+        for j, (b, shift) in moved.items():
             d = s.x_hat - b.x_hat
             nrm = float(np.hypot(d[0], d[1]))
-            x[j] = b.x_hat + (d / nrm * min(shifts[j], 0.5 * nrm) if nrm > 0 else 0.0)
+            x[j] = b.x_hat + (d / nrm * min(shift, 0.5 * nrm) if nrm > 0 else 0.0)
             c[j] = b.cov
         s.static_bodies = len(bodies)
         s.silent = len(silent)
-        return self._with_own_share(rows, x, c, sorted(shifts), theta=1.0)
+        return self._with_own_share(rows, x, c, sorted(moved), theta=1.0)
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm
