@@ -20,11 +20,15 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
+# The unit and in-memory integration tests are single-threaded and deterministic (virtual clock), so they share
+# the two cores as pytest-xdist workers; the system tests (real processes, wall-clock deadlines) run alone after.
+TEST_WORKERS ?= 2
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadgroup tests/integration tests/unit
+	$(BIN)/pytest -q tests/system
 
 unit: $(STAMP)
-	$(BIN)/pytest -q tests/unit
+	$(BIN)/pytest -q -n $(TEST_WORKERS) tests/unit
 
 demo: $(STAMP)
 	$(BIN)/swarm demo

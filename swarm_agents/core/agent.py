@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barrier, problem
+from . import ownrows, problem
 from .admm import AdmmAgent, AdmmPacket, AdmmWarm, LocalProblem
 from .config import ControlConfig, MethodSpec
 from .dmst import NodeRecord, TreeProtocol, TreeRound
@@ -461,21 +461,8 @@ class AgentCore:
     def _with_half_split(self, s: _StepState, rows: problem.RowSet, x: F, c: F,
                          one_sided: list[int]) -> problem.RowSet:
         """Neighbours that did not hear us: their safety rows enter as our half of the split (3.5)."""
-        if not one_sided:
-            return rows
         s.half_split += len(one_sided)
-        return self._with_own_share(rows, x, c, sorted(one_sided), theta=0.5)
-
-    def _with_own_share(self, rows: problem.RowSet, x: F, c: F, others: list[int], theta: float) -> problem.RowSet:
-        """``rows`` plus this robot's share ``theta`` of its safety row with each of ``others`` (3.5), as rows on
-        its own control alone."""
-        pairs = [canonical(self.rid, j) for j in others]
-        pi, _, ai, aj, b, _ = problem.build_pair_rows(self.cfg, self.spec, x, c, pairs, [])
-        own_a = np.where((pi == self.rid)[:, None], ai, aj)
-        (a_own, b_own), _ = barrier.half_split(own_a, own_a, b, theta=theta)
-        return problem.RowSet(rows.pi, rows.pj, rows.ai, rows.aj, rows.b, rows.kind,
-                              np.concatenate([rows.si, np.full(len(pairs), self.rid, np.int64)]),
-                              np.concatenate([rows.sa, a_own]), np.concatenate([rows.sb, b_own]))
+        return ownrows.with_own_share(self.cfg, self.spec, self.rid, rows, x, c, sorted(one_sided), theta=0.5)
 
     def _dead_bodies(self, s: _StepState) -> dict[int, BeaconIn]:
         """Robots that are gone (out of the sim's alive set, or lost by liveliness) whose last beacon puts them
@@ -506,23 +493,14 @@ class AgentCore:
         distance, so the row stays a separation row."""
         bodies = self._dead_bodies(s)
         silent = self._silent_neighbours(s)
+        s.static_bodies, s.silent = len(bodies), len(silent)
         if not bodies and not silent:
             return rows
         assert s.x_hat is not None and s.cov is not None
-        x = np.full((self.n, 2), np.nan)
-        c = np.full((self.n, 2, 2), np.nan)
-        x[self.rid], c[self.rid] = s.x_hat, s.cov
         step_m = self.cfg.alpha_mps * self.cfg.dt_s
-        moved = {j: (b, step_m) for j, b in bodies.items()}  # robot -> (last beacon, motion towards us)
-        moved.update({j: (b, step_m * (s.step - b.step + 1)) for j, b in silent.items()})
-        for j, (b, shift) in moved.items():
-            d = s.x_hat - b.x_hat
-            nrm = float(np.hypot(d[0], d[1]))
-            x[j] = b.x_hat + (d / nrm * min(shift, 0.5 * nrm) if nrm > 0 else 0.0)
-            c[j] = b.cov
-        s.static_bodies = len(bodies)
-        s.silent = len(silent)
-        return self._with_own_share(rows, x, c, sorted(moved), theta=1.0)
+        moved = {j: (b.x_hat, b.cov, step_m) for j, b in bodies.items()}
+        moved.update({j: (b.x_hat, b.cov, step_m * (s.step - b.step + 1)) for j, b in silent.items()})
+        return ownrows.with_bodies(self.cfg, self.spec, self.rid, self.n, rows, s.x_hat, s.cov, moved)
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm

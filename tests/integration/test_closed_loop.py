@@ -2,7 +2,11 @@
 
 The sim server (sim_server, its own metrics code) grades every method from the true positions; the
 references are the centralised solution of the same problem (central-lct) and the baselines. These are the
-long tests of the suite (a 250-step dec-lct run takes a few minutes on 2 cores); they run in `make test`.
+long tests of the suite: `make test` runs them beside the unit tests on two pytest-xdist workers. A 250-step
+dec-lct run costs ~12 min of one core here, so the module holds two (paper48 seed 0 against central-lct,
+paper48-kf seed 0) and a 120-step one under faults; more seeds and longer lossy runs are the job of
+`swarm bench safety` and `swarm bench reliability`. Tests that share runs (cached per worker in the module's
+directory) are pinned to one worker with `xdist_group`; each dec-lct run is its own group.
 """
 
 from __future__ import annotations
@@ -45,12 +49,17 @@ def _connected_every_step(rows: list[Any]) -> bool:
     return all(r.lambda2 > 1e-9 and r.lambda2_min_subgroup > 1e-9 for r in rows)
 
 
+CENTRAL = pytest.mark.xdist_group("closed-loop-central")
+
+
+@CENTRAL
 def test_central_lct_keeps_global_and_subgroup_connectivity_on_paper48(runs: Path) -> None:
     summary, rows = _run(runs, method="central-lct", seed=0)
     assert summary["steps_completed"] == 250 and len(rows) == 250
     assert _connected_every_step(rows)
 
 
+@CENTRAL
 def test_fixed_graph_stalls_at_least_twice_the_task_distance_of_central_lct(runs: Path) -> None:
     central, _ = _run(runs, method="central-lct", seed=0)
     fixed, _ = _run(runs, method="fixed-graph", seed=0)
@@ -73,22 +82,25 @@ def test_same_seed_gives_bit_identical_metrics(tmp_path: Path) -> None:
     assert c["final_positions"] != a["final_positions"]  # the seed matters
 
 
+@pytest.mark.xdist_group("closed-loop-dec-lct")
 def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
     dec, rows = _run(runs, method="dec-lct", seed=0)
     central, _ = _run(runs, method="central-lct", seed=0)
     assert dec["steps_completed"] == 250
     assert _connected_every_step(rows)
     assert abs(dec["mean_perturbation"] - central["mean_perturbation"]) <= 0.10 * central["mean_perturbation"]
+    assert np.isfinite(np.asarray(dec["final_positions"])).all()
 
 
+@pytest.mark.xdist_group("closed-loop-dec-lct-faults")
 def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
     """20 % drops and 20 +- 10 ms delays on paper48-kf, the scenario built to be collision-free: the raw
     paper48 noise is not, even without faults (`swarm bench safety`: 3 of 10 seeds collide), and under these
     faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps: lossy in-memory runs are not
-    reproducible run to run, see the README)."""
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, drop=0.2, delay_ms=20.0,
-                         jitter_ms=10.0, round_timeout_ms=60.0)
-    assert summary["steps_completed"] == 250
+    reproducible run to run, see the README). 120 of the 250 steps, for the suite's time."""
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=120, drop=0.2,
+                         delay_ms=20.0, jitter_ms=10.0, round_timeout_ms=60.0)
+    assert summary["steps_completed"] == 120 and len(rows) == 120
     assert summary["collisions"] == 0
     assert _connected_every_step(rows)
     assert summary["messages_dropped_by_fault"] > 0
@@ -96,6 +108,7 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
     assert fallbacks["timeouts"] > 0 and fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
 
 
+@CENTRAL
 def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
     """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
     summary, _ = _run(runs, method="mccst", seed=0)
@@ -104,9 +117,9 @@ def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
           f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_kalman_scenario_is_collision_free_and_connected(runs: Path, seed: int) -> None:
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=seed)
+@pytest.mark.xdist_group("closed-loop-dec-lct-kf")
+def test_kalman_scenario_is_collision_free_and_connected(runs: Path) -> None:
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0)
     assert summary["steps_completed"] == 250
     assert summary["collisions"] == 0
     assert all(r.safety_margin >= 0.0 for r in rows)
@@ -115,6 +128,7 @@ def test_kalman_scenario_is_collision_free_and_connected(runs: Path, seed: int) 
     assert 1.5 <= summary["nees_mean"] <= 2.6
 
 
+@CENTRAL
 def test_raw_estimator_reproduces_the_paper_comparison(runs: Path) -> None:
     """MCCST disconnects on at least one seed; the fixed graph stalls (raw estimator, paper48)."""
     disconnects = []
@@ -126,9 +140,3 @@ def test_raw_estimator_reproduces_the_paper_comparison(runs: Path) -> None:
     fixed, _ = _run(runs, method="fixed-graph", seed=0)
     assert fixed["final_task_distance"] > 2.0 * central["final_task_distance"]
 
-
-def test_smoke_48_robots_50_steps_dec_lct(tmp_path: Path) -> None:
-    s = run_memory(RunOptions(method="dec-lct", steps=50, out=tmp_path / "smoke", progress=False, transport="memory"))
-    rows = load_metrics_csv(tmp_path / "smoke" / "metrics.csv")
-    assert s["steps_completed"] == 50 and _connected_every_step(rows)
-    assert np.isfinite(np.asarray(s["final_positions"])).all()

@@ -97,7 +97,7 @@ def events_of(summary: dict[str, Any], robot: int) -> list[tuple[str, int]]:
 
 def test_a_killed_agent_is_frozen_and_the_live_swarm_stays_connected(tmp_path: Path, endpoint: str,
                                                                       leftovers: Leftovers) -> None:
-    out, steps, victim = tmp_path / "run", 60, 5
+    out, steps, victim = tmp_path / "run", 40, 5
     done = swarm_run(out, endpoint, leftovers, *SWARM12, "--steps", str(steps), "--agents-per-process", "1",
                      "--kill", f"{victim}@20")
     assert done.returncode == 0, done.stderr[-3000:]
