@@ -211,7 +211,8 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
             host_of.update(dict.fromkeys(rids, host))
         for host in hosts:
             await host.start()
-        workers = [asyncio.create_task(host.run()) for host in hosts]
+        workers = [asyncio.create_task(host.run(), name=f"agent host {i} (robots {rids[0]}..{rids[-1]})")
+                   for i, ((rids, _), host) in enumerate(zip(layout, hosts, strict=True))]
         kill(0)
     else:
         planner = PlannerNode(p.cfg, p.opts.method, p.groups, node_t, ns)
@@ -222,10 +223,15 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     finally:
         for host in hosts:
             host.stop()
+        if workers:  # let them end on their own (a host stops at its next turn), then cancel the rest
+            await asyncio.wait(workers, timeout=1.0)
         for worker in workers:
             worker.cancel()
-            with contextlib_suppress():
-                await worker
+        for worker, res in zip(workers, await asyncio.gather(*workers, return_exceptions=True), strict=True):
+            if isinstance(res, Exception) and not isinstance(res, asyncio.CancelledError):
+                # a failure before the sim finished was raised by _until_done; one at shutdown is reported here
+                print(f"warning: {worker.get_name()} failed at shutdown: {type(res).__name__}: {res}",
+                      file=sys.stderr)
         for host in hosts:
             await host.close()
         writer.close()
@@ -260,19 +266,10 @@ async def _until_done(sim_run: Any, workers: list[asyncio.Task[None]]) -> list[S
             if task is sim_task or task.cancelled() or task.exception() is None:
                 continue
             sim_task.cancel()
-            with contextlib_suppress():
-                await sim_task
+            await asyncio.gather(sim_task, return_exceptions=True)  # the worker's failure is the one to report
             exc = task.exception()
             raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
     return sim_task.result()
-
-
-class contextlib_suppress:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> bool:
-        return True
 
 
 def run_memory(opts: RunOptions) -> dict[str, Any]:

@@ -160,3 +160,21 @@ def test_an_agent_that_raises_stops_the_run_with_its_exception(tmp_path: Path,
     assert isinstance(info.value.__cause__, RuntimeError)
     rows = (out / "metrics.csv").read_text().splitlines()
     assert len(rows) == 1 + 2  # header, steps 0 and 1
+
+
+def test_an_agent_host_failing_at_shutdown_is_reported_not_swallowed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """A host that raises once the sim is done and it is told to stop: the run is complete (every step
+    recorded), and the failure is a warning on stderr naming the host (before, it vanished in a catch-all)."""
+    real = AgentHost.run
+
+    async def failing(self: AgentHost, steps: int | None = None) -> None:
+        await real(self, steps)
+        raise RuntimeError("injected failure on the way out")
+
+    monkeypatch.setattr(AgentHost, "run", failing)
+    out = tmp_path / "run"
+    summary = run_memory(RunOptions(scenario="small8", steps=3, out=out, progress=False, transport="memory"))
+    assert summary["steps_completed"] == 3
+    err = capsys.readouterr().err
+    assert "agent host 0 (robots 0..7) failed at shutdown: RuntimeError: injected failure on the way out" in err
