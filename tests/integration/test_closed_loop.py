@@ -96,8 +96,9 @@ def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
 def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
     """20 % drops and 20 +- 10 ms delays on paper48-kf, the scenario built to be collision-free: the raw
     paper48 noise is not, even without faults (`swarm bench safety`: 3 of 10 seeds collide), and under these
-    faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps: lossy in-memory runs are not
-    reproducible run to run, see the README). 120 of the 250 steps, for the suite's time."""
+    faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps; lossy in-memory runs were not
+    reproducible run to run then, they are since session 3, see the README). 120 of the 250 steps, for the
+    suite's time."""
     summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=120, drop=0.2,
                          delay_ms=20.0, jitter_ms=10.0, round_timeout_ms=60.0)
     assert summary["steps_completed"] == 120 and len(rows) == 120
