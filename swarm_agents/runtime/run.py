@@ -228,7 +228,7 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
         for worker in workers:
             worker.cancel()
         for worker, res in zip(workers, await asyncio.gather(*workers, return_exceptions=True), strict=True):
-            if isinstance(res, Exception) and not isinstance(res, asyncio.CancelledError):
+            if isinstance(res, Exception):  # not a CancelledError (a BaseException)
                 # a failure before the sim finished was raised by _until_done; one at shutdown is reported here
                 print(f"warning: {worker.get_name()} failed at shutdown: {type(res).__name__}: {res}",
                       file=sys.stderr)

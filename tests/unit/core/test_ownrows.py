@@ -34,12 +34,16 @@ def _pair(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return x, c
 
 
-@given(st.integers(0, 2**32 - 1))
-def test_half_split_rows_of_both_robots_sum_to_the_central_pair_row(seed: int) -> None:
+def _instance(seed: int) -> tuple[np.ndarray, np.ndarray, problem.RowSet, np.ndarray]:
+    """Estimates of robots 0 and 1 (and a bystander 2), their central pair row, random controls."""
     rng = np.random.default_rng(seed)
     x, c = _pair(rng)
-    central = problem.build_rows(CFG, SPEC, x, c, [(0, 1)], [], robots=[])
-    u = rng.uniform(-0.5, 0.5, (3, 2))
+    return x, c, problem.build_rows(CFG, SPEC, x, c, [(0, 1)], [], robots=[]), rng.uniform(-0.5, 0.5, (3, 2))
+
+
+@given(st.integers(0, 2**32 - 1))
+def test_half_split_rows_of_both_robots_sum_to_the_central_pair_row(seed: int) -> None:
+    x, c, central, u = _instance(seed)
     pair_value = central.residuals(u)[0]
     assert pair_value.shape == (1,)
     own = []
@@ -52,10 +56,7 @@ def test_half_split_rows_of_both_robots_sum_to_the_central_pair_row(seed: int) -
 
 @given(st.integers(0, 2**32 - 1))
 def test_a_full_share_row_is_the_pair_row_with_the_other_robot_standing_still(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    x, c = _pair(rng)
-    central = problem.build_rows(CFG, SPEC, x, c, [(0, 1)], [], robots=[])
-    u = rng.uniform(-0.5, 0.5, (3, 2))
+    x, c, central, u = _instance(seed)
     u_still = u.copy()
     u_still[1] = 0.0
     rows = ownrows.with_own_share(CFG, SPEC, 0, _empty(x, c, 0), x, c, [1], theta=1.0)
