@@ -38,11 +38,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", choices=("raw", "kalman"), default=None, help="override the scenario's estimator")
     p.add_argument("--sigma", type=float, default=None, help="override every confidence level sigma_s/o/c")
     p.add_argument("--cov-scale", type=float, default=None, help="override the sensor covariance scale")
-    p.add_argument("--drop", type=float, default=0.0, help="agent-to-agent message drop probability")
-    p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
-    p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
-    p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
-    p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
+    _add_fault_args(p)
     p.add_argument("--kill", action="append", default=[], metavar="ID@STEP",
                    help="robot ID dies just before step STEP, repeatable (zenoh: SIGKILL of the agent process "
                    "holding it, with every robot that process holds; memory: its core stops); the sim freezes it "
@@ -139,7 +135,8 @@ PARTITION_HELP = ("cut agent-to-agent traffic between groups of robots during st
 def _add_fault_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="agent-to-agent message drop probability")
     p.add_argument("--delay-ms", type=float, default=0.0, help="agent-to-agent message delay (ms)")
-    p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter added to the delay (+- ms)")
+    p.add_argument("--jitter-ms", type=float, default=0.0,
+                   help="extra delay per message copy, uniform in [0, JITTER_MS) ms, added to --delay-ms")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
     p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
 
@@ -213,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=250, help="reliability: steps per run (default 250)")
     bench.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
     bench.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
+    bench.add_argument("--scenario", default="paper48",
+                       help="reliability: scenario name or TOML path (default paper48; paper48-kf is the "
+                       "collision-free one)")
     bench.add_argument("--out", type=Path, default=Path("runs/bench-reliability"),
                        help="reliability: where the run directories go")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
@@ -474,7 +474,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime import bench_reliability as rel
 
         return rel.main(["--seeds", str(args.seeds or 3), "--steps", str(args.steps), "--plans", args.plans,
-                         "--out", str(args.out), *(["--robots", str(args.robots)] if args.robots else [])])
+                         "--out", str(args.out), "--scenario", args.scenario,
+                         *(["--robots", str(args.robots)] if args.robots is not None else [])])
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 

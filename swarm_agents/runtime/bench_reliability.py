@@ -180,7 +180,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--plans", default="all", help=f"comma list of {','.join(PLANS)} (default all)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench-reliability"), help="where the run dirs go")
     ap.add_argument("--robots", type=int, default=None, help="fewer robots (a smoke run)")
-    ap.add_argument("--scenario", default="paper48")
+    ap.add_argument("--scenario", default="paper48", help="scenario name or TOML path (default paper48)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -189,6 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         plans = parse_plans(a.plans)
+        load_scenario(a.scenario).with_overrides(robots=a.robots)  # a ScenarioError is a ValueError
     except ValueError as exc:
         print(f"swarm bench reliability: error: {exc}", file=sys.stderr)
         return 2

@@ -71,3 +71,21 @@ def test_bench_reliability_tiny_table_comes_from_the_summaries(tmp_path: Path, c
     assert rows["kill"]["robots killed"] == "1" and rows["kill"]["peer losses seen"] == "1"
     assert summaries["kill"]["killed_robots"] == [ROBOTS // 2] and summaries["kill"]["kills"] == [[ROBOTS // 2, 6]]
     assert rows["none"]["robots killed"] == "0"
+
+
+def test_bench_reliability_runs_the_scenario_it_is_given(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = swarm_main(["bench", "reliability", "--scenario", "small8", "--steps", "3", "--seeds", "1", "--plans",
+                     "none", "--out", str(tmp_path)])
+    assert rc == 0 and rows_of(capsys.readouterr().out)["none"]["steps recorded / run"] == "3/3"
+    summary = json.loads((tmp_path / "none-s0" / "summary.json").read_text())
+    assert summary["scenario"] == "small8" and summary["n_robots"] == 8
+
+
+@pytest.mark.parametrize("args", [["--scenario", "no-such-scenario"], ["--robots", "0"]])
+def test_bench_reliability_refuses_a_bad_scenario_before_running(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                 args: list[str]) -> None:
+    rc = swarm_main(["bench", "reliability", *args, "--steps", "3", "--seeds", "1", "--plans", "none",
+                     "--out", str(tmp_path / "runs")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("swarm bench reliability: error: ") and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists()
