@@ -151,13 +151,21 @@ def test_central_planner_process_equals_its_in_memory_run(tmp_path: Path) -> Non
     np.testing.assert_allclose(np.array(sz["final_positions"]), np.array(sm["final_positions"]), rtol=0, atol=1e-9)
 
 
+def _sigint_as_at_a_terminal() -> None:
+    """A suite started in the background (``make test &`` in a script) runs with SIGINT ignored, which every
+    child inherits, and Python then installs no KeyboardInterrupt handler; Ctrl-C at a terminal reaches a
+    foreground launcher with the default disposition, the case this test is about."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_to_the_launcher_leaves_no_process(tmp_path: Path) -> None:
     out = tmp_path / "run"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     argv = [sys.executable, "-m", "swarm_agents.cli", "run", "--scenario", "small8", "--steps", "500", "--out",
             str(out), "--listen", endpoint, "--quiet", "--agents-per-process", "2"]
     with reaped(endpoint), open(tmp_path / "launcher.log", "wb") as log:
-        launcher = subprocess.Popen(argv, cwd=ROOT, env=ENV, stdout=log, stderr=subprocess.STDOUT)
+        launcher = subprocess.Popen(argv, cwd=ROOT, env=ENV, stdout=log, stderr=subprocess.STDOUT,
+                                    preexec_fn=_sigint_as_at_a_terminal)
         try:
             deadline = time.monotonic() + 120.0
             while not (out / "run.json").exists():  # the swarm is up
