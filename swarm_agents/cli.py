@@ -473,9 +473,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "reliability":
         from swarm_agents.runtime import bench_reliability as rel
 
-        return rel.main(["--seeds", str(args.seeds or 3), "--steps", str(args.steps), "--plans", args.plans,
-                         "--out", str(args.out), "--scenario", args.scenario,
-                         *(["--robots", str(args.robots)] if args.robots is not None else [])])
+        return rel.run_checked(args.seeds or 3, args.steps, args.plans, args.out, args.scenario, args.robots)
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 

@@ -183,23 +183,29 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", default="paper48", help="scenario name or TOML path (default paper48)")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="swarm bench reliability", description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    a = ap.parse_args(argv)
+def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, robots: int | None) -> int:
+    """Check the options (a bad one is one stderr line and 2, before any run), run, print the table; the exit
+    code. ``swarm bench reliability`` and :func:`main` both end here."""
     try:
-        plans = parse_plans(a.plans)
-        load_scenario(a.scenario).with_overrides(robots=a.robots)  # a ScenarioError is a ValueError
+        names = parse_plans(plans)
+        load_scenario(scenario).with_overrides(robots=robots)  # a ScenarioError is a ValueError
     except ValueError as exc:
         print(f"swarm bench reliability: error: {exc}", file=sys.stderr)
         return 2
-    if a.seeds < 1 or a.steps < 1:
+    if seeds < 1 or steps < 1:
         print("swarm bench reliability: error: --seeds and --steps must be >= 1", file=sys.stderr)
         return 2
     for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # faults make them chatty: the
         logging.getLogger(name).setLevel(logging.ERROR)  # summaries count what they would say
-    print(bench_reliability(a.seeds, a.steps, plans, a.out, a.scenario, a.robots))
+    print(bench_reliability(seeds, steps, names, out, scenario, robots))
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="swarm bench reliability", description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    a = ap.parse_args(argv)
+    return run_checked(a.seeds, a.steps, a.plans, a.out, a.scenario, a.robots)
 
 
 if __name__ == "__main__":
