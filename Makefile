@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check swarm_agents transport sim_server tests
+	$(BIN)/ruff check swarm_agents transport sim_server tests examples
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 

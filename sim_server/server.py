@@ -1,6 +1,7 @@
-"""The sim server shell: owns the World, publishes observations and radio links, integrates commands.
+"""The sim server shell: owns the World, publishes observations and the radio model, integrates commands.
 
-One lockstep step (ARCHITECTURE.md 4): publish ``obs`` and ``links`` of step k to every live robot, wait for
+One lockstep step (docs/architecture.md): publish the step's radio model (``<ns>/sim/radio``: live robots and
+their links, read only by the agent hosts' delivery layer) and ``obs`` of step k to every live robot, wait for
 every live robot's ``cmd`` of step k (or the step deadline: a missing command counts and applies u = 0),
 integrate, compute the metrics from truth, publish telemetry and append to the run directory and the
 recording. With ``realtime_hz`` the step runs on a wall-clock period instead and the deadline is the period.
@@ -33,10 +34,9 @@ from numpy.typing import NDArray
 from transport import codec, keyexpr
 from transport.base import LivelinessSubscription, QoS, Subscription, SubscriptionClosed, Transport
 from transport.droplog import DropLog
-from transport.messages import Command, Links, Observation, StepTelemetry
+from transport.messages import Command, Observation, Radio, StepTelemetry
 
 from .metrics import MetricSpec, StepMetrics, evaluate
-from .radio import neighbors_of
 from .rundir import RunDirWriter, StepExtras
 from .scenario import Scenario
 from .world import World
@@ -215,13 +215,15 @@ class SimServer:
         alive = tuple(int(i) for i in np.flatnonzero(live))
         obs = world.observe()
         truth_before = world.positions
-        nbrs = neighbors_of(world.radio_links(), n)
+        # the radio model goes to the agent hosts' delivery layer (the channel), never to a robot's core: it
+        # decides which of the step's peer messages reach whom (docs/architecture.md, "The channel")
+        radio = Radio(step=k, alive=alive, links=tuple((int(i), int(j)) for i, j in world.radio_links()
+                                                      if live[i] and live[j]))
+        await self.transport.publish(keyexpr.radio(self.ns), codec.encode(radio), QoS.PROTOCOL)
         for rid in alive:
             o = Observation(rid=rid, step=k, x_hat=obs.measured[rid], cov=obs.cov[rid], target=obs.targets[rid],
-                            n_robots=n, alive=alive)
+                            n_robots=n)
             await self.transport.publish(keyexpr.obs(self.ns, rid), codec.encode(o), QoS.PROTOCOL)
-            ln = Links(rid=rid, step=k, neighbors=tuple(j for j in nbrs[rid] if live[j]))
-            await self.transport.publish(keyexpr.links(self.ns, rid), codec.encode(ln), QoS.PROTOCOL)
         period = None if self.settings.realtime_hz is None else 1.0 / self.settings.realtime_hz
         deadline = t0_loop + (period if period is not None else self.settings.step_deadline_s)
         cmds = await self._collect(k, set(alive), sub, deadline)

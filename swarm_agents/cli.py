@@ -157,7 +157,10 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     sim.add_argument("--run-info", default="{}", help=argparse.SUPPRESS)
     agent = sub.add_parser("agent", help="one agent process: one robot (--id) or several (--ids)",
                            description="Robot agents (Dec-LCT) on one Zenoh session, serving until the sim "
-                           "stops the run.")
+                           "stops the run. With --pose-key and --cmd-key the robots run without the sim: each "
+                           "takes its pose from its own localization and hands its command to its own driver, "
+                           "rounds close on a slot clock (--slot-ms), obstacles and targets come from the "
+                           "scenario file.")
     who = agent.add_mutually_exclusive_group(required=True)
     who.add_argument("--id", type=int, default=None, help="the robot id")
     who.add_argument("--ids", default=None, help="several robots in this process: 0-11 or 0,1,2 or 0-3,8")
@@ -166,6 +169,18 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     _add_fault_args(agent)
     agent.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=True,
                        help=BUNDLE_HELP)
+    agent.add_argument("--realtime", type=float, default=None, metavar="HZ",
+                       help="the sim runs in real time (its --realtime): rounds end on the round deadline or once "
+                       "every robot heard before has answered, not when the channel knows they are over")
+    real = agent.add_argument_group("robots without the sim")
+    real.add_argument("--pose-key", default=None, metavar="KEY",
+                      help="Zenoh key of the robot's pose estimate, a msgpack map {type: pose, v: 2, rid, step, "
+                      "x_hat: [x, y], cov: [[..], [..]]} ({id} is replaced by the robot id); no sim is used")
+    real.add_argument("--cmd-key", default=None, metavar="KEY",
+                      help="Zenoh key the robot's command goes to (a cmd message: rid, step, u, ...; {id} allowed)")
+    real.add_argument("--slot-ms", type=float, default=200.0,
+                      help="round slot without the sim: a round ends after this long, or once every robot heard "
+                      "before has answered (default 200)")
     planner = sub.add_parser("planner", help="the central planner process (centralised methods over Zenoh)")
     _add_experiment_args(planner)
     _add_net_args(planner)
@@ -204,9 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seeds", type=int, default=None,
                        help="safety, reliability: seeds per configuration (default 10, 3)")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
-    bench.add_argument("--workers", type=int, default=1, metavar="W",
-                       help="safety: configurations run in W parallel processes; complete run directories under "
-                            "runs/bench-safety are reused (default 1)")
+    bench.add_argument("--workers", "--jobs", dest="workers", type=int, default=1, metavar="W",
+                       help="safety, reliability: runs in W parallel processes (safety reuses complete run "
+                            "directories under runs/bench-safety; default 1)")
     bench.add_argument("--steps", type=int, default=250, help="reliability: steps per run (default 250)")
     bench.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
     bench.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
@@ -381,7 +396,7 @@ def _run_role(args: argparse.Namespace) -> int:
     common = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                         seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
                         transport="zenoh", round_timeout_ms=args.round_timeout_ms,
-                        control_overrides=_control(args.control))
+                        control_overrides=_control(args.control), realtime_hz=getattr(args, "realtime", None))
     if args.cmd == "sim":
         from swarm_agents.runtime.sim_node import run_sim_node
 
@@ -401,6 +416,13 @@ def _run_role(args: argparse.Namespace) -> int:
         opts = dataclasses.replace(common, drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
                                    duplicate=args.duplicate, partitions=tuple(args.partition))
         ids = (args.id,) if args.id is not None else parse_ids(args.ids)
+        if (args.pose_key is None) != (args.cmd_key is None):
+            raise RunError("--pose-key and --cmd-key go together (a robot without the sim needs both)")
+        if args.pose_key is not None:
+            from swarm_agents.runtime.agent_node import run_robot_node
+
+            return run_main(run_robot_node(opts, ids, net, args.namespace, args.pose_key, args.cmd_key,
+                                           args.slot_ms, args.steps), "agent")
         return run_main(run_agent_node(opts, ids, net, args.namespace, bundle=args.bundle), "agent")
     from swarm_agents.runtime.agent_node import run_planner_node
 
@@ -473,7 +495,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "reliability":
         from swarm_agents.runtime import bench_reliability as rel
 
-        return rel.run_checked(args.seeds or 3, args.steps, args.plans, args.out, args.scenario, args.robots)
+        return rel.run_checked(args.seeds or 3, args.steps, args.plans, args.out, args.scenario, args.robots,
+                               args.workers)
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 

@@ -258,6 +258,15 @@ class FaultDecider:
         slot = (salt, key, receiver_rid)
         n = self._counts.get(slot, 0)
         self._counts[slot] = n + 1
+        if self._plan.is_noop:
+            return _DELIVER_NOW
+        return self.decide_identity(f"{salt}\x00{key}\x00{sender_rid}\x00{receiver_rid}\x00{step}\x00{n}",
+                                    sender_rid, receiver_rid, step)
+
+    def decide_identity(self, identity: str, sender_rid: int | None, receiver_rid: int | None,
+                        step: int | None) -> Decision:
+        """The fate of one copy named by ``identity``, a string unique to that copy and receiver (the caller
+        keeps the occurrence count: nothing is stored here, so a long run holds no per-message state)."""
         plan = self._plan
         if plan.is_noop:
             return _DELIVER_NOW
@@ -265,7 +274,7 @@ class FaultDecider:
             for partition in plan.partitions:
                 if partition.blocks(sender_rid, receiver_rid, step):
                     return Decision(True, (), "partition")
-        u = self._uniforms(f"{salt}\x00{key}\x00{sender_rid}\x00{receiver_rid}\x00{step}\x00{n}")
+        u = self._uniforms(identity)
         if u[0] < plan.drop:
             return Decision(True, (), "drop")
         copies = 2 if u[1] < plan.duplicate else 1

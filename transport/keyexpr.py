@@ -3,7 +3,7 @@
 This is the only module that spells keys. Every key lives under a run namespace ``<ns>`` (for example
 ``swarm/run-1a2b3c4d``), so two runs on one machine never hear each other::
 
-    <ns>/sim/obs/<rid>            <ns>/sim/links/<rid>
+    <ns>/sim/obs/<rid>            <ns>/sim/radio  (simulation: the radio model, read by hosts' delivery layer)
     <ns>/agent/<rid>/beacon       <ns>/agent/<rid>/tree       <ns>/agent/<rid>/admm     <ns>/agent/<rid>/cmd
     <ns>/telemetry/step           <ns>/telemetry/agent/<rid>
     <ns>/alive/<rid>              <ns>/ctl/<what>
@@ -38,7 +38,6 @@ __all__ = [
     "all_bundles",
     "all_cmds",
     "all_ctl",
-    "all_links",
     "all_obs",
     "all_telemetry",
     "all_trees",
@@ -51,10 +50,10 @@ __all__ = [
     "fresh_namespace",
     "is_agent_to_agent",
     "is_concrete",
-    "links",
     "matches",
     "obs",
     "parse_rid",
+    "radio",
     "sender_rid",
     "telemetry_agent",
     "telemetry_step",
@@ -64,11 +63,11 @@ __all__ = [
     "validate_namespace",
 ]
 
-Kind = Literal["obs", "links", "beacon", "tree", "admm", "cmd", "telemetry_agent", "alive"]
+Kind = Literal["obs", "beacon", "tree", "admm", "cmd", "telemetry_agent", "alive"]
 
 AGENT_KINDS: Final = ("beacon", "tree", "admm", "cmd")
 """Kinds published by an agent on ``<ns>/agent/<rid>/<kind>``."""
-SIM_KINDS: Final = ("obs", "links")
+SIM_KINDS: Final = ("obs",)
 """Kinds published by the sim on ``<ns>/sim/<kind>/<rid>``."""
 _PEER_KINDS: Final = frozenset({"beacon", "tree", "admm"})
 _AGENT_KIND_OF: Final[dict[str, Kind]] = {"beacon": "beacon", "tree": "tree", "admm": "admm", "cmd": "cmd"}
@@ -142,9 +141,10 @@ def obs(ns: str, rid: int) -> str:
     return f"{validate_namespace(ns)}/sim/obs/{_rid(rid)}"
 
 
-def links(ns: str, rid: int) -> str:
-    """``<ns>/sim/links/<rid>``: sim -> agent radio neighbours in range at step k."""
-    return f"{validate_namespace(ns)}/sim/links/{_rid(rid)}"
+def radio(ns: str) -> str:
+    """``<ns>/sim/radio``: sim -> the agent hosts' delivery layer, the radio model of step k (simulation only;
+    it never reaches a robot's core)."""
+    return f"{validate_namespace(ns)}/sim/radio"
 
 
 def beacon(ns: str, rid: int) -> str:
@@ -236,11 +236,6 @@ def bundle_ids(key: str, ns: str) -> frozenset[int] | None:
 def all_obs(ns: str) -> str:
     """``<ns>/sim/obs/*``."""
     return f"{validate_namespace(ns)}/sim/obs/*"
-
-
-def all_links(ns: str) -> str:
-    """``<ns>/sim/links/*``."""
-    return f"{validate_namespace(ns)}/sim/links/*"
 
 
 def all_beacons(ns: str) -> str:

@@ -1,6 +1,6 @@
 """Wire messages (the shared wire contract of ARCHITECTURE.md section 3), validated at construction.
 
-Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (1). Construction
+Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (2). Construction
 validates types, shapes, finiteness and ranges and raises ``InvalidMessage(reason)`` ("we did something
 illegal"); ``codec.decode`` turns the same failures into ``DecodeError(reason)`` ("the peer did"), so a
 received message that exists is a valid one.
@@ -83,10 +83,11 @@ __all__ = [
     "ControlValue",
     "FloatArray",
     "InvalidMessage",
-    "Links",
     "Message",
     "NodeRecord",
     "Observation",
+    "Pose",
+    "Radio",
     "StepTelemetry",
     "TreeMsg",
     "from_wire_mat",
@@ -116,7 +117,8 @@ class Message:
     """Base of the wire messages: value equality, the wire-field interface."""
 
     TYPE: ClassVar[str]
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    """Wire version 2: ``obs`` lost ``alive``, ``links`` became ``radio``, ``pose`` is new."""
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
@@ -156,7 +158,8 @@ class Message:
 @dataclass(frozen=True, eq=False)
 class Observation(Message):
     """sim -> agent at step k: noisy position ``x_hat`` (2,), its covariance ``cov`` (2, 2) (symmetric, PSD),
-    the task ``target`` (2,), the team size and the ids the sim considers alive."""
+    the task ``target`` (2,) and the team size. Nothing else: who is alive or in range is not the robot's
+    to be told (docs/architecture.md, "What a robot knows")."""
 
     TYPE: ClassVar[str] = "obs"
     rid: int
@@ -165,7 +168,6 @@ class Observation(Message):
     cov: FloatArray
     target: FloatArray
     n_robots: int
-    alive: Sequence[int]
 
     def __post_init__(self) -> None:
         set_field(self, "rid", check_int(self.rid, "rid"))
@@ -174,22 +176,41 @@ class Observation(Message):
         set_field(self, "cov", check_cov(self.cov, "cov"))
         set_field(self, "target", check_vec(self.target, "target"))
         set_field(self, "n_robots", check_int(self.n_robots, "n_robots", 1, MAX_ROBOTS))
-        set_field(self, "alive", check_ids(self.alive, "alive"))
 
 
 @dataclass(frozen=True, eq=False)
-class Links(Message):
-    """sim -> agent at step k: the robots within radio range of ``rid`` (simulation only)."""
+class Pose(Message):
+    """robot localization -> its own agent (no sim): step (the localization's sequence number), position
+    estimate ``x_hat`` (2,) and its covariance ``cov`` (2, 2), symmetric PSD."""
 
-    TYPE: ClassVar[str] = "links"
+    TYPE: ClassVar[str] = "pose"
     rid: int
     step: int
-    neighbors: Sequence[int]
+    x_hat: FloatArray
+    cov: FloatArray
 
     def __post_init__(self) -> None:
         set_field(self, "rid", check_int(self.rid, "rid"))
         set_field(self, "step", check_int(self.step, "step"))
-        set_field(self, "neighbors", check_ids(self.neighbors, "neighbors"))
+        set_field(self, "x_hat", check_vec(self.x_hat, "x_hat"))
+        set_field(self, "cov", check_cov(self.cov, "cov"))
+
+
+@dataclass(frozen=True, eq=False)
+class Radio(Message):
+    """sim -> the agent hosts' delivery layer (simulation only, never a core): the radio of step k, i.e. the
+    robots whose radio is on (``alive``) and the undirected links ``(i, j)``, ``i < j``, between them that
+    carry messages this step (true range, optional link loss)."""
+
+    TYPE: ClassVar[str] = "radio"
+    step: int
+    alive: Sequence[int]
+    links: Sequence[tuple[int, int]]
+
+    def __post_init__(self) -> None:
+        set_field(self, "step", check_int(self.step, "step"))
+        set_field(self, "alive", check_ids(self.alive, "alive"))
+        set_field(self, "links", check_edges(self.links, "links"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -560,6 +581,6 @@ class Control(Message):
 
 MESSAGE_TYPES: Final[Mapping[str, type[Message]]] = {
     cls.TYPE: cls
-    for cls in (Observation, Links, Beacon, TreeMsg, AdmmMsg, Command, StepTelemetry, AgentTelemetry, Control)
+    for cls in (Observation, Pose, Radio, Beacon, TreeMsg, AdmmMsg, Command, StepTelemetry, AgentTelemetry, Control)
 }
 """Type tag -> message class."""

@@ -27,6 +27,8 @@ import random
 from collections.abc import Awaitable, Callable
 from typing import Final, TypeVar
 
+import numpy as np
+
 from transport import codec
 from transport import keyexpr as kx
 from transport.base import (
@@ -40,7 +42,7 @@ from transport.base import (
     TransportClosed,
 )
 from transport.fault import FaultPlan, FaultyTransport, Partition
-from transport.messages import Links
+from transport.messages import Pose
 
 __all__ = [
     "CHECKS",
@@ -395,6 +397,11 @@ CHECKS: Final[dict[str, Check]] = {
 # ---------------------------------------------------------------------------------------------- faults
 
 
+def _probe(rid: int, step: int) -> Pose:
+    """A small valid message naming a sender and a step (what the fault checks look at)."""
+    return Pose(rid, step, np.zeros(2), np.eye(2))
+
+
 def _within_binomial(hits: int, n: int, p: float, sigmas: float = 4.0) -> bool:
     return abs(hits - n * p) <= sigmas * math.sqrt(n * p * (1.0 - p))
 
@@ -431,7 +438,7 @@ async def _faulty_run(
 
 
 def _numbered(ns: str, count: int, sender: int = 1) -> list[tuple[str, bytes]]:
-    return [(kx.beacon(ns, sender), codec.encode(Links(sender, i, ()))) for i in range(count)]
+    return [(kx.beacon(ns, sender), codec.encode(_probe(sender, i))) for i in range(count)]
 
 
 async def check_fault_drop_fraction(
@@ -443,7 +450,7 @@ async def check_fault_drop_fraction(
     dropped = faulty.stats.dropped_by_fault
     assert dropped + len(arrivals) == count, (dropped, len(arrivals))
     assert _within_binomial(dropped, count, drop), f"dropped {dropped} of {count} at p={drop}"
-    steps = [codec.decode(s.payload, Links).step for _, s in arrivals]
+    steps = [codec.decode(s.payload, Pose).step for _, s in arrivals]
     assert steps == sorted(steps), "drops alone must not reorder"
 
 
@@ -482,10 +489,10 @@ async def check_fault_partition(make_pair: PairFactory, seed: int = 15, steps: i
     """Partition ``0,1|2,3@10-20`` seen by robot 2: exactly the samples of robots 0 and 1 in steps 10..19 are
     dropped; robot 3 (same side) and robot 4 (in no group) always get through."""
     ns = kx.fresh_namespace()
-    payloads = [(kx.beacon(ns, s), codec.encode(Links(s, k, ()))) for k in range(steps) for s in range(5)]
+    payloads = [(kx.beacon(ns, s), codec.encode(_probe(s, k))) for k in range(steps) for s in range(5)]
     plan = FaultPlan(partitions=(Partition.parse("0,1|2,3@10-20"),))
     faulty, arrivals, _ = await _faulty_run(make_pair, plan, seed, ns, payloads, receiver=2)
-    got = sorted((m.rid, m.step) for m in (codec.decode(s.payload, Links) for _, s in arrivals))
+    got = sorted((m.rid, m.step) for m in (codec.decode(s.payload, Pose) for _, s in arrivals))
     expected = sorted((s, k) for k in range(steps) for s in range(5) if not (s in (0, 1) and 10 <= k < 20))
     assert got == expected
     assert faulty.stats.dropped_by_fault == 2 * 10

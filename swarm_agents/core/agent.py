@@ -1,24 +1,31 @@
 """AgentCore: one robot's whole per-step logic as a pure, sans-IO state machine (ALGORITHMS.md 7).
 
-Theory of operation. The shell feeds events (:class:`ObsIn`, :class:`LinksIn`, neighbour messages
-:class:`BeaconIn`, :class:`TreeIn`, :class:`AdmmIn`, and :class:`Tick` with ``now_ns``) to
-:meth:`AgentCore.handle`, which returns effects (:class:`Publish` of a message, :class:`CommandOut`, and
-the next deadline :class:`WakeAt`). The core never reads a clock or a socket; it only uses its own
-measurement and what in-range neighbours send. One control step runs through four phases:
+Theory of operation. The shell feeds events to :meth:`AgentCore.handle`, which returns effects
+(:class:`Publish` of a message, :class:`CommandOut`, and the next deadline :class:`WakeAt`). The events are
+exactly what a real robot has (docs/architecture.md, "What a robot knows"): its own measurement
+(:class:`ObsIn`, from the sim or the robot's own localization; ``x_meas=None`` when the step's measurement
+was unusable), the messages that reached it (:class:`BeaconIn`, :class:`TreeIn`, :class:`AdmmIn`), liveliness
+(:class:`PeerLost`, :class:`PeerFound`), the shell's round closes (:class:`RoundClosed`) and its clock
+(:class:`Tick`). Nobody tells the core who is in range or alive: its neighbour table is the set of robots
+whose beacon of this step arrived before the beacon round closed. The core never reads a clock or a socket.
+One control step runs through four phases:
 
-1. ``beacon``: once the step's observation and radio links are in, estimate (raw or Kalman), compute the
-   nominal control and broadcast a beacon; wait for the beacons of all radio neighbours (or the round
-   deadline). Graph neighbours = heard robots with measured distance <= R_c.
+1. ``beacon``: once the step's measurement is in, estimate (raw or Kalman), compute the nominal control and
+   broadcast a beacon; the beacon round ends when the shell closes it (:class:`RoundClosed`), at the round
+   deadline (the slot clock), or, with ``AgentTiming.early_close``, once every robot heard in the previous
+   step has answered. Graph neighbours = heard robots with measured distance <= R_c.
 2. ``tree``: flooding rounds of :mod:`dmst` until this robot and all its neighbours are complete, or the
    round budget is spent; the handshake picks the enforced incident edges (previous tree on fallback).
 3. ``admm``: C-ADMM (:mod:`admm`) over the robot's pair rows (S-LIN with every mutual neighbour, C-BOX with
    enforced tree partners, O-LIN, 8-gon); a neighbour that does not list us back is handled by the
-   half-split row, one whose beacon was lost (a silent neighbour) and a dead robot by a row on our control
-   alone. Rounds end when all live partners' packets arrived or the deadline passed.
+   half-split row, one heard recently but not this step (a silent neighbour) and a lost robot by a row on
+   our control alone. Rounds end when all live partners' packets arrived, the shell closed the round (the
+   channel knows the rest was lost) or the deadline passed.
 4. ``done``: publish the command with the step's diagnostics; wait for the next observation.
 
 Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
-lockstep without faults no deadline ever fires, so the result is a deterministic function of the seed.
+lockstep simulation the shell closes every round from what the channel delivered or dropped, so no deadline
+ever fires and the result is a deterministic function of the seed.
 """
 
 from __future__ import annotations
@@ -42,6 +49,10 @@ F = NDArray[np.float64]
 Phase = Literal["idle", "beacon", "tree", "admm", "done"]
 
 
+class NoEstimate(ValueError):
+    """The robot has no usable measurement and no earlier estimate to carry forward."""
+
+
 def estimate_diag(x_hat: F, cov: F) -> dict[str, float]:
     """The estimate a command reports, so the sim can grade the estimator (NEES) against truth."""
     return {"est_x": float(x_hat[0]), "est_y": float(x_hat[1]), "est_cxx": float(cov[0, 0]),
@@ -51,17 +62,14 @@ def estimate_diag(x_hat: F, cov: F) -> dict[str, float]:
 # ----------------------------------------------------------------------------------------- events in
 @dataclass(frozen=True)
 class ObsIn:
+    """The robot's own measurement of step ``step`` (``x_meas``/``cov_meas`` None: the step's measurement was
+    unusable; the estimate is the last one moved by the last command, its covariance inflated) and its task
+    target."""
+
     step: int
-    x_meas: F
-    cov_meas: F
+    x_meas: F | None
+    cov_meas: F | None
     target: F
-    alive: tuple[int, ...]
-
-
-@dataclass(frozen=True)
-class LinksIn:
-    step: int
-    neighbors: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -94,10 +102,42 @@ class Tick:
 
 @dataclass(frozen=True)
 class PeerLost:
+    """Robot ``rid``'s liveliness token is gone (it died or left)."""
+
     rid: int
 
 
-Event = ObsIn | LinksIn | BeaconIn | TreeIn | AdmmIn | Tick | PeerLost
+@dataclass(frozen=True)
+class PeerFound:
+    """Robot ``rid``'s liveliness token (re)appeared."""
+
+    rid: int
+
+
+RoundPhase = Literal["beacon", "tree", "admm"]
+
+
+@dataclass(frozen=True)
+class RoundClosed:
+    """The shell ends round ``round`` of ``phase`` in step ``step``: what arrived is all there will be."""
+
+    step: int
+    phase: RoundPhase
+    round: int = 0
+
+
+@dataclass(frozen=True)
+class Awaiting:
+    """The round a robot is in and the senders it still waits for (``missing`` None: not known to the core,
+    as in the beacon round, where the channel decides who can be heard)."""
+
+    step: int
+    phase: RoundPhase
+    round: int
+    missing: frozenset[int] | None
+
+
+Event = ObsIn | BeaconIn | TreeIn | AdmmIn | Tick | PeerLost | PeerFound | RoundClosed
 
 
 # ------------------------------------------------------------------------------------------ effects
@@ -136,16 +176,19 @@ Effect = Publish | CommandOut | WakeAt
 
 @dataclass(frozen=True)
 class AgentTiming:
-    """Per-round deadline (ns) after which a phase proceeds with what arrived."""
+    """When rounds end without the shell closing them. ``round_timeout_ns``: the per-round deadline (the slot
+    clock) after which a phase proceeds with what arrived. ``early_close``: end the beacon round as soon as
+    every robot heard in the previous step has answered (real time, real robots); off in lockstep simulation,
+    where the shell closes it from what the channel delivered, so the run stays a function of the seed."""
 
     round_timeout_ns: int = 2_000_000_000
+    early_close: bool = False
 
 
 @dataclass
 class _StepState:
     step: int
     obs: ObsIn | None = None
-    links: LinksIn | None = None
     phase: Phase = "idle"
     deadline_ns: int = 0
     x_hat: F | None = None
@@ -159,6 +202,8 @@ class _StepState:
     admm_round: int = 0
     admm_needed: frozenset[int] | None = None
     timeouts: int = 0
+    closed: set[tuple[RoundPhase, int]] = field(default_factory=set)
+    shell_closes: int = 0
     half_split: int = 0
     static_bodies: int = 0
     silent: int = 0
@@ -180,11 +225,14 @@ class AgentCore:
         self.s: _StepState | None = None
         self.prev_tree: tuple[Edge, ...] = ()
         self.last_u: F | None = None
+        self.last_est: tuple[F, F] | None = None
         self.warm: AdmmWarm | None = None
         self.lost: set[int] = set()
         self.dropped_stale = 0
         self.abandoned = 0
         self.last_beacons: dict[int, BeaconIn] = {}
+        self.prev_heard: frozenset[int] = frozenset()
+        self.bad_measurements = 0
         self._future: dict[int, list[Event]] = defaultdict(list)
         self._tree_buf: dict[int, dict[int, TreeRound]] = defaultdict(dict)
         self._admm_buf: dict[int, dict[int, AdmmPacket]] = defaultdict(dict)
@@ -206,8 +254,11 @@ class AgentCore:
         if isinstance(ev, Tick):
             self.now_ns = max(self.now_ns, ev.now_ns)
             return
-        if isinstance(ev, PeerLost):
-            self.lost.add(ev.rid)
+        if isinstance(ev, PeerLost | PeerFound):
+            if isinstance(ev, PeerLost):
+                self.lost.add(ev.rid)
+            else:
+                self.lost.discard(ev.rid)
             if self.s is not None:
                 self.s.admm_needed = None
             return
@@ -216,7 +267,7 @@ class AgentCore:
             self.dropped_stale += 1
             return
         if ev.step > cur:
-            if isinstance(ev, ObsIn | LinksIn):
+            if isinstance(ev, ObsIn):
                 if self.s is not None and self.s.phase not in ("done", "idle"):
                     self.abandoned += 1  # the sim moved on (deadline): act on the newest observation
                 self._begin(ev.step)
@@ -225,8 +276,11 @@ class AgentCore:
                 self._future[ev.step].append(ev)
             return
         assert self.s is not None
-        if self.s.phase == "done" and not isinstance(ev, ObsIn | LinksIn):
-            self.dropped_stale += 1
+        if self.s.phase == "done" and not isinstance(ev, ObsIn):
+            if isinstance(ev, BeaconIn):
+                self.last_beacons[ev.sender] = ev  # heard, if too late for this step
+            else:
+                self.dropped_stale += 1
             return
         self._absorb(ev)
 
@@ -243,13 +297,14 @@ class AgentCore:
         s = self.s
         assert s is not None
         if isinstance(ev, ObsIn):
-            s.obs = ev
-            self.lost = {r for r in self.lost if r not in ev.alive}
-        elif isinstance(ev, LinksIn):
-            s.links = ev
+            if s.obs is None:
+                s.obs = ev
+        elif isinstance(ev, RoundClosed):
+            s.closed.add((ev.phase, ev.round))
         elif isinstance(ev, BeaconIn):
-            if s.links is None or ev.sender in s.links.neighbors:
-                s.beacons[ev.sender] = ev
+            if ev.sender != self.rid:
+                if s.phase in ("idle", "beacon"):  # the neighbour table: beacons in before the round closed
+                    s.beacons[ev.sender] = ev
                 self.last_beacons[ev.sender] = ev
         elif isinstance(ev, TreeIn):
             self._tree_buf[ev.msg.round][ev.msg.sender] = ev.msg
@@ -263,10 +318,10 @@ class AgentCore:
         while s is not None:
             before = (s.phase, s.tree_rounds, s.admm_round)
             if s.phase == "idle":
-                if s.obs is not None and s.links is not None:
+                if s.obs is not None:
                     out += self._start_step(s)
             elif s.phase == "beacon":
-                if self._beacons_in(s) or self._expired(s):
+                if self._shell_closed(s, "beacon", 0) or self._beacons_in(s) or self._expired(s):
                     out += self._start_tree(s)
             elif s.phase == "tree":
                 out += self._tree_round(s)
@@ -285,19 +340,44 @@ class AgentCore:
             return True
         return False
 
+    def _shell_closed(self, s: _StepState, phase: RoundPhase, rnd: int) -> bool:
+        if (phase, rnd) in s.closed:
+            s.shell_closes += 1
+            return True
+        return False
+
     def _arm(self, s: _StepState) -> None:
         s.deadline_ns = self.now_ns + self.timing.round_timeout_ns
 
-    def _radio(self, s: _StepState) -> tuple[int, ...]:
-        assert s.links is not None and s.obs is not None
-        alive = set(s.obs.alive)
-        return tuple(j for j in s.links.neighbors if j != self.rid and j in alive and j not in self.lost)
+    def _heard(self, s: _StepState) -> list[int]:
+        """This step's neighbour table: robots whose beacon arrived before the beacon round closed, sorted."""
+        return sorted(j for j in s.beacons if j not in self.lost)
+
+    def _estimate(self, s: _StepState) -> tuple[F, F]:
+        """The step's estimate: the estimator's update with the measurement, or, when the step's measurement
+        was unusable, the last estimate moved by the last command with its covariance grown by one step of
+        possible motion error (alpha * dt per axis, squared)."""
+        assert s.obs is not None
+        if s.obs.x_meas is not None and s.obs.cov_meas is not None:
+            est = self.estimator.update(s.obs.x_meas, s.obs.cov_meas, self.last_u)
+            return est.x_hat, est.cov
+        self.bad_measurements += 1
+        if self.last_est is None:
+            raise NoEstimate(f"robot {self.rid}: no usable measurement yet")
+        x, c = self.last_est
+        u = self.last_u if self.last_u is not None else np.zeros(2)
+        grow = (self.cfg.alpha_mps * self.cfg.dt_s) ** 2
+        return x + self.cfg.dt_s * u, c + grow * np.eye(2)
 
     def _start_step(self, s: _StepState) -> list[Effect]:
         assert s.obs is not None
-        est = self.estimator.update(s.obs.x_meas, s.obs.cov_meas, self.last_u)
-        s.x_hat, s.cov = est.x_hat, est.cov
-        s.u_nom = problem.nominal_control(est.x_hat[None, :], s.obs.target[None, :], self.cfg)[0]
+        try:
+            s.x_hat, s.cov = self._estimate(s)
+        except NoEstimate:
+            s.phase = "done"  # nothing to act on: no command (the driver's stand-in applies)
+            return []
+        self.last_est = (s.x_hat, s.cov)
+        s.u_nom = problem.nominal_control(s.x_hat[None, :], s.obs.target[None, :], self.cfg)[0]
         s.phase = "beacon"
         self._arm(s)
         if not self.spec.constrained:
@@ -307,7 +387,11 @@ class AgentCore:
         return [Publish("beacon", s.step, beacon)] * self.cfg.beacon_copies
 
     def _beacons_in(self, s: _StepState) -> bool:
-        return all(j in s.beacons for j in self._radio(s))
+        """Early close (``AgentTiming.early_close``): every robot heard last step has answered."""
+        if not self.timing.early_close:
+            return False
+        expected = self.prev_heard - self.lost
+        return bool(expected) and expected <= s.beacons.keys()
 
     def _arrays(self, s: _StepState) -> tuple[F, F, F]:
         """Swarm-indexed arrays holding what this robot knows (own estimate and neighbours' beacons)."""
@@ -321,11 +405,10 @@ class AgentCore:
         return x, c, u
 
     def _stale_partners(self, s: _StepState) -> dict[int, BeaconIn]:
-        """Previous-tree partners in radio range whose beacon did not arrive this step: their last beacon
-        (ALGORITHMS 6.6.4: keep the edge's rows at the last received values, inflated by the possible motion)."""
-        radio = set(self._radio(s))
+        """Live previous-tree partners whose beacon did not arrive this step: their last beacon (docs/algorithms.md,
+        "Stale partners": keep the edge's rows at the last received values, inflated by the possible motion)."""
         prev = {e[0] if e[1] == self.rid else e[1] for e in self.prev_tree if self.rid in e}
-        return {j: self.last_beacons[j] for j in sorted(prev & radio)
+        return {j: self.last_beacons[j] for j in sorted(prev - self.lost)
                 if j not in s.beacons and j in self.last_beacons}
 
     def _with_stale(self, s: _StepState, x: F, c: F, u: F) -> None:
@@ -339,7 +422,8 @@ class AgentCore:
 
     def _start_tree(self, s: _StepState) -> list[Effect]:
         assert s.obs is not None
-        heard = sorted(j for j in s.beacons if j in self._radio(s))
+        heard = self._heard(s)
+        self.prev_heard = frozenset(heard)
         x, c, u = self._arrays(s)
         nbrs: list[int] = []
         weights: list[float] = []
@@ -352,7 +436,7 @@ class AgentCore:
             nbrs.sort()
             weights = [w[canonical(self.rid, j)] for j in nbrs]
         record = NodeRecord(self.rid, self.group, tuple(nbrs), tuple(weights))
-        live = frozenset(r for r in s.obs.alive if r not in self.lost)
+        live = frozenset(r for r in range(self.n) if r not in self.lost)
         s.tree = TreeProtocol(self.rid, record, live, self.prev_tree)
         s.phase = "tree"
         return self._tree_send(s)
@@ -374,7 +458,7 @@ class AgentCore:
         r = proto.round
         got = {k: v for k, v in self._tree_buf.get(r, {}).items()}
         needed = [j for j in proto.waiting_for() if j not in self.lost]
-        if not all(j in got for j in needed) and not self._expired(s):
+        if not all(j in got for j in needed) and not self._shell_closed(s, "tree", r) and not self._expired(s):
             return []
         # late messages of earlier rounds still carry records: absorb the newest per sender
         for rr in sorted(k for k in self._tree_buf if k < r):
@@ -404,7 +488,7 @@ class AgentCore:
         # only once a round deadline has fired this step: tree messages and C-ADMM packets travel on different
         # keys and may arrive in either order, so on a network that loses nothing the robot waits for the
         # tree message, which keeps a lockstep run the same function of the seed over Zenoh and in memory
-        if s.timeouts == 0 or not (proto.complete and proto.sent_complete):
+        if s.timeouts + s.shell_closes == 0 or not (proto.complete and proto.sent_complete):
             return False
         gone = self._left_tree()
         return all(j in gone for j in proto.waiting_for())
@@ -413,7 +497,7 @@ class AgentCore:
         proto = s.tree
         assert proto is not None
         if self.spec.tree == "lct":
-            heard = [j for j in s.beacons if j in self._radio(s)] + list(self._stale_partners(s))
+            heard = self._heard(s) + list(self._stale_partners(s))
             return proto.enforced(heard=heard)
         if s.step == 0 or not self.prev_tree:
             if self.spec.tree == "fixed-graph":
@@ -465,13 +549,12 @@ class AgentCore:
         return ownrows.with_own_share(self.cfg, self.spec, self.rid, rows, x, c, sorted(one_sided), theta=0.5)
 
     def _dead_bodies(self, s: _StepState) -> dict[int, BeaconIn]:
-        """Robots that are gone (out of the sim's alive set, or lost by liveliness) whose last beacon puts them
-        within R_c: the sim keeps a dead robot where it stopped, so it is a static body to keep clear of."""
+        """Robots lost by liveliness whose last beacon puts them within R_c: a dead robot stays where it
+        stopped, so it is a static body to keep clear of."""
         assert s.obs is not None and s.x_hat is not None
-        alive = set(s.obs.alive)
         out: dict[int, BeaconIn] = {}
         for j, b in sorted(self.last_beacons.items()):
-            if j == self.rid or (j in alive and j not in self.lost):
+            if j == self.rid or j not in self.lost:
                 continue
             d = b.x_hat - s.x_hat
             if float(np.hypot(d[0], d[1])) <= self.cfg.r_comm_m + self.cfg.alpha_mps * self.cfg.dt_s:
@@ -479,9 +562,21 @@ class AgentCore:
         return out
 
     def _silent_neighbours(self, s: _StepState) -> dict[int, BeaconIn]:
-        """Live radio neighbours whose beacon of this step did not arrive (lost) but an earlier one did. They
+        """Robots heard recently (a beacon of the last ``cfg.silent_horizon_steps`` steps, or one of this step
+        that came after the beacon round closed) but not in this step's table, not lost, and close enough
+        that they could reach us: their beacon was lost, or they left range; a robot cannot tell which. They
         may not have heard us either, so no safety row couples us this step: we keep clear of them alone."""
-        return {j: self.last_beacons[j] for j in self._radio(s) if j not in s.beacons and j in self.last_beacons}
+        assert s.x_hat is not None
+        out: dict[int, BeaconIn] = {}
+        step_m = self.cfg.alpha_mps * self.cfg.dt_s
+        for j, b in sorted(self.last_beacons.items()):
+            if j == self.rid or j in s.beacons or j in self.lost or s.step - b.step > self.cfg.silent_horizon_steps:
+                continue
+            d = b.x_hat - s.x_hat
+            # both may have moved towards each other since that beacon
+            if float(np.hypot(d[0], d[1])) <= self.cfg.r_comm_m + 2.0 * step_m * (s.step - b.step + 1):
+                out[j] = b
+        return out
 
     def _with_static_bodies(self, s: _StepState, rows: problem.RowSet) -> problem.RowSet:
         """Safety rows on our control alone (theta = 1, 3.5) with robots we cannot couple with this step.
@@ -511,7 +606,7 @@ class AgentCore:
         got = self._admm_buf.get(r, {})
         if s.admm_needed is None:
             s.admm_needed = frozenset(agent.waiting_for()) - self.lost
-        if not s.admm_needed <= got.keys() and not self._expired(s):
+        if not s.admm_needed <= got.keys() and not self._shell_closed(s, "admm", r) and not self._expired(s):
             return []
         s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
@@ -546,6 +641,8 @@ class AgentCore:
             "anchored": float(res.applied == "anchored"),
             "infeasible": float(res.status == "local_infeasible"),
             "timeouts": float(s.timeouts),
+            "rounds_closed_by_shell": float(s.shell_closes),
+            "bad_measurements": float(self.bad_measurements),
             "stale_dropped": float(self.dropped_stale),
         }
         return self._finish(s, res.u, diag)
@@ -572,6 +669,27 @@ class AgentCore:
         if kind == "tree":
             return s.tree is not None and sender not in s.tree.own.nbrs
         return False
+
+    def awaiting(self) -> Awaiting | None:
+        """The round this robot is in and whom it still waits for, or None when it waits for no round (idle,
+        done, or a fixed-structure method's tree phase). The shell closes the round (:class:`RoundClosed`)
+        once the channel will deliver nothing more of it."""
+        s = self.s
+        if s is None:
+            return None
+        if s.phase == "beacon":
+            return Awaiting(s.step, "beacon", 0, None)
+        if s.phase == "tree" and s.tree is not None and self.spec.tree == "lct":
+            r = s.tree.round
+            got = self._tree_buf.get(r, {})
+            return Awaiting(s.step, "tree", r,
+                            frozenset(j for j in s.tree.waiting_for() if j not in self.lost and j not in got))
+        if s.phase == "admm" and s.admm is not None and not s.admm.finished:
+            r = s.admm_round
+            have = self._admm_buf.get(r, {})
+            needed = s.admm_needed if s.admm_needed is not None else frozenset(s.admm.waiting_for()) - self.lost
+            return Awaiting(s.step, "admm", r, frozenset(j for j in needed if j not in have))
+        return None
 
     @property
     def phase(self) -> Phase:

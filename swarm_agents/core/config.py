@@ -78,6 +78,8 @@ class ControlConfig:
     # Dec-LCT tree protocol
     tree_round_budget: int = 60
     beacon_copies: int = 2  # each beacon is sent this many times (independent losses; duplicates are ignored)
+    # a robot heard within this many steps but missing from this step's table is a silent neighbour (agent.py)
+    silent_horizon_steps: int = 3
 
     def __post_init__(self) -> None:
         for name in ("sigma_s", "sigma_o", "sigma_c"):
@@ -100,8 +102,10 @@ class ControlConfig:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
         if self.admm_relaxation is not None and not (0.0 < self.admm_relaxation < 2.0):
             raise ConfigError(f"admm_relaxation: must lie in (0, 2), got {self.admm_relaxation}")
-        if self.admm_max_iter < 1 or self.admm_tau_max < 1 or self.tree_round_budget < 1 or self.beacon_copies < 1:
-            raise ConfigError("admm_max_iter, admm_tau_max, tree_round_budget, beacon_copies: must be >= 1")
+        if self.admm_max_iter < 1 or self.admm_tau_max < 1 or self.tree_round_budget < 1 or self.beacon_copies < 1 \
+                or self.silent_horizon_steps < 1:
+            raise ConfigError("admm_max_iter, admm_tau_max, tree_round_budget, beacon_copies, silent_horizon_steps: "
+                              "must be >= 1")
         if self.gamma_s * self.dt_s > 1.0:
             raise ConfigError(f"gamma_s: gamma_s * dt_s must be <= 1 (section 3.2), got {self.gamma_s * self.dt_s}")
         for o in self.obstacles:

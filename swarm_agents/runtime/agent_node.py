@@ -20,18 +20,18 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from sim_server.scenario import targets as scenario_targets
+from swarm_agents.core.agent import AgentCore, AgentTiming
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import Subscription, Token
 from transport.bundle import BundlingTransport
-from transport.fault import FaultyTransport
-from transport.keyexpr import is_agent_to_agent
 
 from .ctl import FAULTS, follow_faults
-from .host import AgentHost
+from .host import AgentHost, RobotIO
 from .node import NetOptions, format_ids, open_zenoh
 from .planner_node import PlannerNode
-from .run import RunError, RunOptions, load, make_cores, partition_side
+from .run import RunError, RunOptions, load, lockstep, make_cores
 
 log = logging.getLogger("swarm_agents.agent_node")
 STOP = "stop"
@@ -59,23 +59,19 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     bad = [i for i in ids if i >= n]
     if not ids or bad:
         raise RunError(f"--ids: robots {bad or 'none'} do not exist (the scenario has robots 0-{n - 1})")
-    sides = {partition_side(r, p.faults) for r in ids}
-    if len(sides) > 1:
-        raise RunError(f"--partition: robots {format_ids(ids)} of one process lie on different sides of a partition "
-                       "(a process's fault layer cuts traffic for one side): split them over processes")
     zt = await open_zenoh(net)
     bundler = BundlingTransport(zt, ns, ids, send=bundle and len(ids) > 1)
     host: AgentHost | None = None
     follower: asyncio.Task[None] | None = None
     try:
         stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
-        # always a fault layer (a pass-through while the plan is empty), so <ns>/ctl/faults can switch faults on
-        node_t = FaultyTransport(bundler, p.faults, seed=opts.seed * 7919 + ids[0], applies_to=is_agent_to_agent,
-                                 receiver_rid=ids[0], namespace=ns)
         faults_sub = await zt.subscribe(keyexpr.ctl(ns, FAULTS))
-        host = AgentHost(make_cores(p, list(ids)), node_t, ns)
+        # the channel applies the radio and the fault plan per receiver (one seed for the run: the same draws
+        # as in memory, whichever process a robot is in); <ns>/ctl/faults changes its plan
+        host = AgentHost(make_cores(p, list(ids)), bundler, ns, faults=p.faults, seed=opts.seed,
+                         close_rounds=lockstep(p))
         bundler.drops = host.drops  # bad bundles count with the host's other bad input
-        follower = asyncio.create_task(follow_faults(faults_sub, node_t, host.drops))
+        follower = asyncio.create_task(follow_faults(faults_sub, host.channel, host.drops))
         await host.start()  # subscriptions first, liveliness tokens last
         print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
               file=sys.stderr, flush=True)
@@ -93,6 +89,59 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         print(f"swarm agent: robots {format_ids(ids)}: sent {b.messages_bundled} messages in {b.bundles_sent} bundles"
               f"{'' if bundler.sending else ' (bundling off)'}, unpacked {b.messages_unbundled} from "
               f"{b.bundles_received} bundles", file=sys.stderr, flush=True)
+
+
+async def run_robot_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions, ns: str, pose_key: str,
+                         cmd_key: str, slot_ms: float, steps: int | None = None) -> int:
+    """Robots without the sim (docs/architecture.md, "Robots without the sim"): each robot's measurement comes
+    from its own localization on ``pose_key`` (a ``pose`` message: step, x_hat, cov) and its command goes to
+    its driver on ``cmd_key`` (keys may hold ``{id}``). Rounds close on a slot clock of ``slot_ms`` (or early,
+    once every robot heard in the previous step answered); neighbours come from the beacons heard and the
+    liveliness tokens seen; obstacles and task targets come from the scenario file. No radio model, no links,
+    no telemetry. Serves until Ctrl-C / SIGTERM, ``<ns>/ctl/stop``, or ``steps`` steps done."""
+    p = load(opts)
+    if opts.method != "dec-lct":
+        raise RunError(f"--method {opts.method}: robots without the sim run dec-lct (the decentralised method)")
+    if not slot_ms > 0:
+        raise RunError(f"--slot-ms must be > 0, got {slot_ms}")
+    n = len(p.groups)
+    bad = [i for i in ids if i >= n]
+    if not ids or bad:
+        raise RunError(f"--ids: robots {bad or 'none'} do not exist (the scenario has robots 0-{n - 1})")
+    if len(ids) > 1 and ("{id}" not in pose_key or "{id}" not in cmd_key):
+        raise RunError("several robots in one process: put {id} in --pose-key and --cmd-key (e.g. robot/{id}/pose)")
+    scenario = p.scenario
+
+    def target(rid: int, step: int) -> Any:
+        return scenario_targets(scenario, step)[rid]
+
+    try:
+        io = RobotIO(pose_key, cmd_key, target)
+        for r in ids:
+            io.pose_key(r), io.cmd_key(r)
+    except ValueError as exc:
+        raise RunError(f"--pose-key/--cmd-key: {exc}") from None
+    timing = AgentTiming(round_timeout_ns=int(slot_ms * 1e6), early_close=True)
+    cores = [AgentCore(r, p.groups[r], n, p.cfg, "dec-lct", timing) for r in ids]
+    zt = await open_zenoh(net)
+    host: AgentHost | None = None
+    try:
+        stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
+        host = AgentHost(cores, zt, ns, radio=False, close_rounds=False, faults=p.faults, seed=opts.seed,
+                         robot_io=io)
+        await host.start()
+        print(f"swarm agent: robots {format_ids(ids)} up in {ns} without the sim (poses on "
+              f"{io.pose_key(ids[0])}, commands on {io.cmd_key(ids[0])}, slot {slot_ms:g} ms)", file=sys.stderr,
+              flush=True)
+        worker = asyncio.create_task(host.run(steps))
+        await _serve_until_stop(worker, stop_sub, lambda: steps is not None and _all_done(host, steps), 0.0,
+                                host.stop)
+        return 0
+    finally:
+        if host is not None:
+            host.stop()
+            await host.close()
+        await zt.close()
 
 
 def _all_done(host: AgentHost, steps: int) -> bool:

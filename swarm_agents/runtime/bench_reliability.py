@@ -4,7 +4,9 @@ Every run uses the in-memory transport on the virtual clock (:func:`run.run_memo
 round deadlines cost no wall time and a run is reproducible. The plans (``PLANS``):
 
 - ``none``: no fault;
-- ``drop10``, ``drop30``: 10 % / 30 % of agent-to-agent messages lost (per receiving host, seeded);
+- ``drop10``, ``drop30``: 10 % / 30 % of agent-to-agent message copies lost, one seeded draw per copy and
+  receiver (a beacon goes out ``beacon_copies`` times, so it is lost with probability p ** copies: the table's
+  "beacon loss" column);
 - ``delay20``: every agent-to-agent message 20 ms late;
 - ``delay50j20``: 50 ms +- 20 ms late (30 ms + uniform [0, 40) ms);
 - ``kill``: robot N // 2 dies at step 100 (the sim freezes it, its core stops and its liveliness token goes);
@@ -21,13 +23,16 @@ and the partition length scale down (``fault_window``). Every plan runs with the
 Per plan the table sums over seeds: collisions, steps with lambda2 = 0 (global, and the smallest subgroup
 lambda2; both over live robots), steps in which some robot used a fallback (tree fallback, half split, a round
 deadline, the slack QP), missing commands, steps recorded of steps run, robots killed and peer losses the
-agents saw, and messages dropped by the fault layer vs by validation. Every number is read from the run's
-``summary.json``. Run directories are kept under ``--out``; one progress line per run goes to stderr.
+agents saw, and messages dropped by the fault layer vs by validation; the smallest safety margin, the steps with
+a negative margin and the mean perturbation over the runs. Every number is read from the run's
+``summary.json``. Run directories are kept under ``--out``; one progress line per run goes to stderr;
+``--jobs J`` runs J at a time in worker processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import json
 import logging
@@ -98,33 +103,49 @@ def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
     raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
 
 
+def _one(opts: RunOptions) -> tuple[dict[str, Any], float]:
+    t0 = time.perf_counter()
+    for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # quiet in worker processes too
+        logging.getLogger(name).setLevel(logging.ERROR)
+    run_memory(opts)
+    assert opts.out is not None
+    return json.loads((opts.out / "summary.json").read_text()), time.perf_counter() - t0
+
+
 def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequence[str] = PLANS,
                       out: Path = Path("runs/bench-reliability"), scenario: str = "paper48",
-                      robots: int | None = None, progress: bool = True) -> str:
-    """Run every plan x seed; return the markdown table (``table``)."""
+                      robots: int | None = None, progress: bool = True, jobs: int = 1) -> str:
+    """Run every plan x seed (``jobs`` at a time); return the markdown table (``table``)."""
     base = RunOptions(scenario=scenario, method="dec-lct", robots=robots, steps=steps, progress=False,
                       transport="memory", round_timeout_ms=ROUND_TIMEOUT_MS)
     made = [make_plan(name, scenario, robots, steps) for name in plans]
+    work = [(plan, seed, dataclasses.replace(base, seed=seed, out=out / f"{plan.name}-s{seed}", **plan.changes))
+            for plan in made for seed in range(seeds)]
     rows: list[tuple[Plan, dict[str, Any]]] = []
-    for plan in made:
-        for seed in range(seeds):
-            run_dir = out / f"{plan.name}-s{seed}"
-            t0 = time.perf_counter()
-            run_memory(dataclasses.replace(base, seed=seed, out=run_dir, **plan.changes))
-            summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
-            rows.append((plan, summary))
-            if progress:
-                print(f"[bench reliability] {plan.name} seed {seed}: {time.perf_counter() - t0:.0f} s, "
-                      f"{summary['steps_completed']}/{summary['steps_requested']} steps, collisions "
-                      f"{summary['collisions']}, lambda2=0 steps {summary['disconnected_steps_global']}, fault drops "
-                      f"{summary['messages_dropped_by_fault']}", file=sys.stderr, flush=True)
+
+    def report(plan: Plan, seed: int, summary: dict[str, Any], wall_s: float) -> None:
+        rows.append((plan, summary))
+        if progress:
+            print(f"[bench reliability] {plan.name} seed {seed}: {wall_s:.0f} s, "
+                  f"{summary['steps_completed']}/{summary['steps_requested']} steps, collisions "
+                  f"{summary['collisions']}, lambda2=0 steps {summary['disconnected_steps_global']}, fault drops "
+                  f"{summary['messages_dropped_by_fault']}", file=sys.stderr, flush=True)
+
+    if jobs <= 1:
+        for plan, seed, opts in work:
+            report(plan, seed, *_one(opts))
+    else:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [(plan, seed, pool.submit(_one, opts)) for plan, seed, opts in work]
+            for plan, seed, fut in futures:
+                report(plan, seed, *fut.result())
     return table(rows)
 
 
-COLUMNS = ("plan", "fault", "runs", "steps recorded / run", "collisions", "lambda2=0 steps (global)",
-           "lambda2=0 steps (subgroup)", "tree-fallback steps", "half-split steps", "deadline steps",
-           "slack steps", "missing commands", "robots killed", "peer losses seen", "dropped by fault layer",
-           "dropped by validation")
+COLUMNS = ("plan", "fault", "beacon loss", "runs", "steps recorded / run", "collisions", "negative-margin steps",
+           "min margin", "lambda2=0 steps (global)", "lambda2=0 steps (subgroup)", "mean perturbation",
+           "tree-fallback steps", "half-split steps", "deadline steps", "slack steps", "missing commands",
+           "robots killed", "peer losses seen", "dropped by fault layer", "dropped by validation")
 
 
 def plan_row(plan: Plan, summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -136,8 +157,16 @@ def plan_row(plan: Plan, summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     def fallback(key: str) -> int:
         return int(sum((s.get("fallback_steps") or {}).get(key, 0) for s in summaries))
 
+    drop = float(plan.changes.get("drop", 0.0))
+    copies = {int(s.get("beacon_copies") or 1) for s in summaries} or {1}
+    margins = [float(s["min_safety_margin"]) for s in summaries if s.get("min_safety_margin") is not None]
+    perturb = [float(s["mean_perturbation"]) for s in summaries if s.get("mean_perturbation") is not None]
     return {
         "plan": plan.name, "fault": plan.description, "runs": len(summaries),
+        "beacon loss": " / ".join(f"{drop ** c:.3g} ({c} cop{'y' if c == 1 else 'ies'})" for c in sorted(copies)),
+        "negative-margin steps": total("steps_negative_margin"),
+        "min margin": f"{min(margins):+.4f}" if margins else "-",
+        "mean perturbation": f"{sum(perturb) / len(perturb):.5f}" if perturb else "-",
         "steps recorded / run": f"{total('steps_completed')}/{total('steps_requested')}",
         "collisions": total("collisions"),
         "lambda2=0 steps (global)": total("disconnected_steps_global"),
@@ -181,9 +210,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/bench-reliability"), help="where the run dirs go")
     ap.add_argument("--robots", type=int, default=None, help="fewer robots (a smoke run)")
     ap.add_argument("--scenario", default="paper48", help="scenario name or TOML path (default paper48)")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at a time, in worker processes (default 1)")
 
 
-def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, robots: int | None) -> int:
+def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, robots: int | None,
+                jobs: int = 1) -> int:
     """Check the options (a bad one is one stderr line and 2, before any run), run, print the table; the exit
     code. ``swarm bench reliability`` and :func:`main` both end here."""
     try:
@@ -192,12 +223,12 @@ def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, ro
     except ValueError as exc:
         print(f"swarm bench reliability: error: {exc}", file=sys.stderr)
         return 2
-    if seeds < 1 or steps < 1:
-        print("swarm bench reliability: error: --seeds and --steps must be >= 1", file=sys.stderr)
+    if seeds < 1 or steps < 1 or jobs < 1:
+        print("swarm bench reliability: error: --seeds, --steps and --jobs must be >= 1", file=sys.stderr)
         return 2
     for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # faults make them chatty: the
         logging.getLogger(name).setLevel(logging.ERROR)  # summaries count what they would say
-    print(bench_reliability(seeds, steps, names, out, scenario, robots))
+    print(bench_reliability(seeds, steps, names, out, scenario, robots, jobs=jobs))
     return 0
 
 
@@ -205,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="swarm bench reliability", description=__doc__.split("\n")[0])
     add_arguments(ap)
     a = ap.parse_args(argv)
-    return run_checked(a.seeds, a.steps, a.plans, a.out, a.scenario, a.robots)
+    return run_checked(a.seeds, a.steps, a.plans, a.out, a.scenario, a.robots, a.jobs)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
 """Run-time fault control over ``<ns>/ctl/faults`` (ARCHITECTURE.md 5).
 
 Agents follow the topic: every valid ``Control(kind="faults")`` replaces the plan of their fault layer
-(:class:`transport.fault.FaultyTransport`) for the samples they receive from then on; an invalid one is
-counted, logged once per reason and ignored. ``swarm faults`` publishes a plan into a running swarm (the plan
-replaces the one in force; ``--clear`` switches faults off). Zenoh gives no acknowledgement, so the plan is
-sent a few times (it is idempotent) once the session is connected.
+(the agent host's channel, :mod:`swarm_agents.runtime.channel`) for the copies they receive from then on;
+an invalid one is counted, logged once per reason and ignored. ``swarm faults`` publishes a plan into a
+running swarm (the plan replaces the one in force; ``--clear`` switches faults off). Zenoh gives no
+acknowledgement, so the plan is sent a few times (it is idempotent) once the session is connected.
 
 Kept out: the fault decisions themselves (``transport.fault``); process faults (the launcher).
 """
@@ -15,12 +15,13 @@ import asyncio
 import contextlib
 import logging
 import sys
+from typing import Protocol
 
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import QoS, Subscription, SubscriptionClosed, Transport
 from transport.droplog import DropLog
-from transport.fault import FaultPlan, FaultyTransport
+from transport.fault import FaultPlan
 
 from .node import NetOptions, open_zenoh
 
@@ -29,7 +30,11 @@ FAULTS = "faults"
 """``<ns>/ctl/faults``: the fault plan of the agents' fault layer."""
 
 
-async def follow_faults(sub: Subscription, target: FaultyTransport, drops: DropLog) -> None:
+class _PlanTarget(Protocol):
+    def set_plan(self, plan: FaultPlan) -> None: ...
+
+
+async def follow_faults(sub: Subscription, target: _PlanTarget, drops: DropLog) -> None:
     """Apply every valid fault plan published on ``sub`` to ``target`` until the subscription closes."""
     with contextlib.suppress(SubscriptionClosed):
         async for sample in sub:

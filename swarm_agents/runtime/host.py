@@ -1,21 +1,23 @@
 """AgentHost: runs one or more AgentCores over one transport (one process, ``--agents-per-process P``).
 
-The shell does four things (STYLE.md): decode, step the core, encode, publish. It subscribes once per
-message kind with a wildcard, decodes every sample once, and routes agent-to-agent messages to the local
-robots that are within radio range of the sender at that step (the sim publishes the links; on real robots
-the filter is off and whatever arrives came over the radio). A message no local robot can use (its sender is
-out of range of all of them, its step is over, or it is a tree or ADMM message from a robot that is not a
-partner of that phase for any of them: :meth:`AgentCore.ignores`) is discarded from its key and step alone,
-before the full decode, and the observations and links of other processes' robots are not decoded at all. A message of a
-step whose links a robot has not received yet is held until they arrive. An observation or links of a step
-beyond the robot's window (``_STEP_WINDOW`` ahead) is dropped as ``stale_step`` (a spoofed future step must
-not hijack a robot), except to rejoin: a robot that has accepted no observation or links for
-``resync_after_s`` (it was cut off: a partition, a paused process) jumps to the step the sim is at now, and
-that step's other message is accepted too. Nothing ever rewinds a robot's step. Invalid input is counted per
-reason and dropped, never passed on. Deadlines requested by a core (``WakeAt``) are served from the loop
-clock. A robot whose liveliness token has been gone for ``peer_lost_grace_s`` is reported to every local
-core as :class:`PeerLost`. Each message is unpacked once: its step decides whether any local robot wants it
-before it is validated.
+The shell does four things: decode, step the core, encode, publish. It subscribes once per message kind with
+a wildcard and decodes every sample once per process; the :class:`~swarm_agents.runtime.channel.Channel`
+then decides, per local robot, whether the message reaches it (the sim's radio model and the fault plan, one
+draw per copy and receiver) and, in lockstep simulation, when a robot's round is over
+(:class:`AgentCore.RoundClosed <swarm_agents.core.agent.RoundClosed>`). A message no local robot can use
+(its step is over for all of them, or it is a tree or ADMM message from a robot that is not a partner of that
+phase for any of them: :meth:`AgentCore.ignores`) is discarded from its key and step alone, before the full
+decode, and the observations of other processes' robots are not decoded at all. An observation of a step
+beyond the robot's window (``_STEP_WINDOW`` ahead) is dropped as ``stale_step`` (a spoofed future step must not
+hijack a robot), except to rejoin: a robot that has accepted no observation for ``resync_after_s`` (it was cut
+off: a partition, a paused process) jumps to the step the sim is at now. Nothing ever rewinds a robot's step.
+Invalid input is counted per reason and dropped, never passed on. Deadlines requested by a core (``WakeAt``)
+are served from the loop clock. A robot whose liveliness token has been gone for ``peer_lost_grace_s`` is
+reported to every local core as :class:`PeerLost`, and :class:`PeerFound` when it returns. Each message is
+unpacked once: its step decides whether any local robot wants it before it is validated.
+
+The core never sees the radio model, the sim's alive set or anything else computed from truth: only its own
+measurement, the messages the channel delivered, liveliness, round closes and the clock.
 
 Timing diagnostics (shell-side, never in the core): per robot and step the wall time spent in each phase
 (``t_beacon_s``, ``t_tree_s``, ``t_admm_s``, from the step's start to the command), the CPU time spent inside
@@ -43,21 +45,26 @@ import logging
 import resource
 import time
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
 
 from swarm_agents.core import agent as core
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import LivelinessSubscription, QoS, Sample, Subscription, Transport
 from transport.droplog import DropLog
+from transport.fault import FaultPlan
 
 from . import wire as conv
+from .channel import Channel
 
 log = logging.getLogger("swarm_agents.host")
 
-_KINDS = ("obs", "links", "beacon", "tree", "admm")
-_EXPECTED: dict[str, type[wire.Message]] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
+_KINDS = ("obs", "radio", "beacon", "tree", "admm")
+_EXPECTED: dict[str, type[wire.Message]] = {"obs": wire.Observation, "radio": wire.Radio, "beacon": wire.Beacon,
                                              "tree": wire.TreeMsg, "admm": wire.AdmmMsg}
 _STEP_WINDOW = 2  # accept messages up to this many steps ahead of a robot's current step
 _CLOCK_SLACK_NS = 1_000  # deadlines within 1 us of now count as reached (float clock rounding)
@@ -82,6 +89,27 @@ class HostStats:
     messages, and inside the cores (cumulative, every robot of the host)."""
 
 
+@dataclass(frozen=True)
+class RobotIO:
+    """Where robots without the sim get their measurement and send their command.
+
+    ``pose_key``/``cmd_key``: key templates, ``{id}`` replaced by the robot id (for one robot a plain key).
+    ``targets(rid, step)``: the robot's task target (from the scenario: mission data, not truth)."""
+
+    pose_template: str
+    cmd_template: str
+    targets: Callable[[int, int], NDArray[np.float64]]
+
+    def pose_key(self, rid: int) -> str:
+        return keyexpr.validate_key(self.pose_template.replace("{id}", str(rid)))
+
+    def cmd_key(self, rid: int) -> str:
+        return keyexpr.validate_key(self.cmd_template.replace("{id}", str(rid)))
+
+    def target(self, rid: int, step: int) -> NDArray[np.float64]:
+        return self.targets(rid, step)
+
+
 @dataclass
 class _StepClock:
     """Wall-clock accounting of one robot's current step (see the module docstring)."""
@@ -101,15 +129,27 @@ class _StepClock:
 
 
 class AgentHost:
-    """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``."""
+    """Hosts ``cores`` (distinct robot ids) on ``transport`` in namespace ``ns``.
+
+    ``radio``: follow the sim's radio model (``<ns>/sim/radio``; False on real robots, where what arrives came
+    over the radio). ``close_rounds``: the channel closes rounds (lockstep simulation); otherwise rounds end on
+    the cores' slot clock. ``faults``/``seed``: the channel's fault plan (``<ns>/ctl/faults`` changes it).
+    ``robot_io``: robots without the sim (:class:`RobotIO`): measurements from each robot's pose key, commands
+    to its command key, targets from the scenario; no ``<ns>/sim/obs`` subscription."""
 
     def __init__(self, cores: Sequence[core.AgentCore], transport: Transport, ns: str,
-                 radio_filter: bool = True, watch_liveliness: bool = True, peer_lost_grace_s: float = 1.0,
-                 resync_after_s: float = 2.0) -> None:
+                 radio: bool = True, watch_liveliness: bool = True, peer_lost_grace_s: float = 1.0,
+                 resync_after_s: float = 2.0, faults: FaultPlan | None = None, seed: int = 0,
+                 close_rounds: bool = True, robot_io: RobotIO | None = None) -> None:
         self.cores = {c.rid: c for c in cores}
+        self.robot_io = robot_io
+        self._pose_rid = {} if robot_io is None else {robot_io.pose_key(r): r for r in self.cores}
+        self._local = frozenset(self.cores)
         self.transport = transport
         self.ns = ns
-        self.radio_filter = radio_filter
+        copies = max((c.cfg.beacon_copies for c in cores), default=1)
+        self.channel = Channel(faults or FaultPlan(), seed, self._deliver, use_radio=radio,
+                               close_rounds=close_rounds, beacon_copies=copies, liveliness=self._radio_liveliness)
         self.watch_liveliness = watch_liveliness
         self.peer_lost_grace_s = peer_lost_grace_s
         self.resync_after_s = resync_after_s
@@ -119,8 +159,8 @@ class AgentHost:
         self._lead = min(self.cores)
         self.drops = DropLog(f"agents{sorted(self.cores)[:3]}")
         self.stats = HostStats()
-        self._links: dict[int, tuple[int, frozenset[int]]] = {}
-        self._held: dict[tuple[int, int], list[core.Event]] = defaultdict(list)
+        self._lost_reported: set[int] = set()
+        self._closed_sent: dict[int, tuple[int, str, int]] = {}
         self._deadline: dict[int, int] = {}
         self._inbox: asyncio.Queue[tuple[str, Sample]] = asyncio.Queue()
         self._subs: list[Subscription] = []
@@ -130,14 +170,18 @@ class AgentHost:
         self._tokens: dict[int, object] = {}
         self.killed: list[int] = []
         self._pending: list[tuple[int, core.Event]] = []
+        self._busy = False
 
     async def start(self) -> None:
-        subs = {
-            "obs": keyexpr.all_obs(self.ns), "links": keyexpr.all_links(self.ns),
-            "beacon": keyexpr.all_beacons(self.ns), "tree": keyexpr.all_trees(self.ns),
-            "admm": keyexpr.all_admm(self.ns),
-        }
-        for kind, expr in subs.items():
+        subs = [("beacon", keyexpr.all_beacons(self.ns)), ("tree", keyexpr.all_trees(self.ns)),
+                ("admm", keyexpr.all_admm(self.ns))]
+        if self.robot_io is None:
+            subs.append(("obs", keyexpr.all_obs(self.ns)))
+        else:
+            subs += [("pose", key) for key in self._pose_rid]
+        if self.channel.use_radio:
+            subs.append(("radio", keyexpr.radio(self.ns)))
+        for kind, expr in subs:
             sub = await self.transport.subscribe(expr)
             self._subs.append(sub)
             self._pumps.append(asyncio.create_task(self._pump(kind, sub)))
@@ -149,7 +193,7 @@ class AgentHost:
         if declare is not None:
             for rid in self.cores:
                 for key in (keyexpr.beacon(self.ns, rid), keyexpr.tree(self.ns, rid), keyexpr.admm(self.ns, rid),
-                            keyexpr.cmd(self.ns, rid)):
+                            self._cmd_key(rid)):
                     await declare(key, QoS.PROTOCOL)
         for rid in self.cores:
             self._tokens[rid] = await self.transport.declare_token(keyexpr.alive(self.ns, rid))
@@ -176,13 +220,41 @@ class AgentHost:
                     timer.cancel()
                 if not ev.alive:
                     pending[rid] = loop.call_later(self.peer_lost_grace_s, self._lost, rid)
+                elif rid in self._lost_reported:
+                    self._found(rid)
+
+    def _radio_liveliness(self, rid: int, up: bool) -> None:
+        """The sim's radio says robot ``rid`` went off (died) or came back at this step boundary."""
+        if rid in self.cores:
+            return
+        if not up:
+            self._lost(rid)
+        elif rid in self._lost_reported:
+            self._found(rid)
 
     def _lost(self, rid: int) -> None:
+        if rid in self._lost_reported:
+            return  # already reported (by the radio's step boundary, or the token went twice)
         self.stats.peers_lost += 1
+        self._lost_reported.add(rid)
         log.warning("robot %d left (its liveliness token is gone)", rid)
         for r in self.cores:
             self._pending.append((r, core.PeerLost(rid)))
         self._inbox.put_nowait(("", Sample("", b"")))  # wake the loop
+
+    def _found(self, rid: int) -> None:
+        self._lost_reported.discard(rid)
+        log.warning("robot %d is back (its liveliness token returned)", rid)
+        for r in self.cores:
+            self._pending.append((r, core.PeerFound(rid)))
+        self._inbox.put_nowait(("", Sample("", b"")))
+
+    def _deliver(self, rid: int, ev: object) -> None:
+        """The channel's hand-over: ``ev`` reached local robot ``rid`` (now, or from a delay timer)."""
+        if rid in self.cores:
+            self._pending.append((rid, ev))  # type: ignore[arg-type]
+            if not self._busy:
+                self._inbox.put_nowait(("", Sample("", b"")))  # a delayed copy: wake the loop
 
     def stop(self) -> None:
         """Make :meth:`run` return (at once: the loop is woken)."""
@@ -205,12 +277,10 @@ class AgentHost:
         if rid not in self.cores:
             return
         del self.cores[rid]
+        self._local = frozenset(self.cores)
         self.killed.append(rid)
         self._clocks.pop(rid, None)
         self._deadline.pop(rid, None)
-        self._links.pop(rid, None)
-        for k in [k for k in self._held if k[0] == rid]:
-            del self._held[k]
         self._pending = [(r, ev) for r, ev in self._pending if r != rid]
         if self.cores:
             self._lead = min(self.cores)
@@ -235,6 +305,7 @@ class AgentHost:
             except TimeoutError:
                 kind, sample = "", None
             t0 = time.perf_counter()
+            self._busy = True
             if sample is not None:
                 cpu0 = time.thread_time()
                 if kind:
@@ -249,77 +320,101 @@ class AgentHost:
                     del self._deadline[rid]
                     await self._feed(rid, core.Tick(max(dl, self._now_ns())))
             await self._flush()
+            self._busy = False
             self.stats.busy_s += time.perf_counter() - t0
 
     # --------------------------------------------------------------------------------- receiving
     def _route(self, kind: str, sample: Sample) -> None:
         self.stats.received += 1
+        if kind == "radio":
+            self._route_radio(sample)
+            return
+        if kind == "pose":
+            self._route_pose(sample)
+            return
         rid = keyexpr.parse_rid(sample.key, kind)  # type: ignore[arg-type]
         if rid is None:
             self.drops.drop(sample.key, "bad_key")
             return
-        if kind in ("obs", "links") and rid not in self.cores:
+        if kind == "obs" and rid not in self.cores:
             return  # another process's robot: not even decoded
         try:
             envelope = codec.unpack(sample.payload)
-            if kind not in ("obs", "links"):
+            if kind != "obs":
                 step = codec.wire_step(envelope)
                 if step is not None and not self._wanted(rid, step, kind):
-                    return  # no robot here is in range of the sender (or it is too old): skip the validation
+                    return  # no robot here can use it (its step is over, or not a partner): skip the validation
             msg = codec.decode_wire(envelope, _EXPECTED[kind], key_rid=rid)
         except codec.DecodeError as exc:
             self.drops.drop(sample.key, exc.reason, str(exc))
             return
-        if isinstance(msg, wire.Observation | wire.Links):
-            if rid in self.cores:
-                state = self.cores[rid].s
-                cur = state.step if state is not None else None
-                if cur is not None and not cur <= msg.step <= cur + _STEP_WINDOW and not self._rejoin(rid, cur,
-                                                                                                     msg.step):
-                    self.drops.drop(sample.key, "stale_step", f"step {msg.step}, robot at {cur}")
-                    return  # an old or far-future observation never rewinds or hijacks a robot's step
-                self._last_input_s[rid] = asyncio.get_running_loop().time()
-                known = self._links.get(rid)
-                if isinstance(msg, wire.Links) and known is not None and msg.step <= known[0] and \
-                        frozenset(msg.neighbors) != known[1]:
-                    self.drops.drop(sample.key, "stale_step", f"links of step {msg.step} after {known[0]}")
-                    return
-                ev: core.Event = conv.obs_from_wire(msg) if isinstance(msg, wire.Observation) \
-                    else conv.links_from_wire(msg)
-                if isinstance(msg, wire.Links):
-                    self._links[rid] = (msg.step, frozenset(msg.neighbors))
-                self._pending.append((rid, ev))
-                if isinstance(msg, wire.Links):
-                    for old in [k for k in self._held if k[0] == rid and k[1] < msg.step]:
-                        del self._held[old]
-                    for held in self._held.pop((rid, msg.step), []):
-                        if not self.radio_filter or _sender(held) in msg.neighbors:
-                            self._pending.append((rid, held))
+        if isinstance(msg, wire.Observation):
+            self._route_obs(sample.key, rid, msg)
             return
+        rnd = 0
         if isinstance(msg, wire.Beacon):
-            ev = conv.beacon_from_wire(msg)
+            ev: core.Event = conv.beacon_from_wire(msg)
         elif isinstance(msg, wire.TreeMsg):
-            ev = conv.tree_from_wire(msg)
+            ev, rnd = conv.tree_from_wire(msg), msg.round
         else:
             assert isinstance(msg, wire.AdmmMsg)
             try:
-                ev = conv.admm_from_wire(msg)
+                ev, rnd = conv.admm_from_wire(msg), msg.round
             except conv.BadPhase:
                 self.drops.drop(sample.key, "bad_phase", msg.phase)
                 return
-        step = msg.step
-        for r, c in self.cores.items():
-            if r == rid:
-                continue
-            known = self._links.get(r)
-            if known is None or known[0] < step:
-                if known is None or step - known[0] <= _STEP_WINDOW:
-                    self._held[(r, step)].append(ev)
-                continue
-            if known[0] > step:
-                continue  # old step: the robot moved on
-            if (not self.radio_filter or rid in known[1]) and not c.ignores(kind, rid, step):
-                self._pending.append((r, ev))
+        self.channel.offer(kind, rid, msg.step, rnd, ev, self._local)  # type: ignore[arg-type]
+
+    def _route_radio(self, sample: Sample) -> None:
+        """The sim's radio of a step, for the channel. Only steps up to ``_STEP_WINDOW`` ahead of the most
+        advanced local robot: a radio of a far-future step would make the channel forget the current ones."""
+        ahead = max((c.s.step for c in self.cores.values() if c.s is not None), default=0) + _STEP_WINDOW
+        try:
+            msg = codec.decode(sample.payload, wire.Radio, step_window=(0, ahead))
+        except codec.DecodeError as exc:
+            self.drops.drop(sample.key, exc.reason, str(exc))
+            return
+        self.channel.on_radio(msg.step, msg.alive, msg.links)
+
+    def _route_obs(self, key: str, rid: int, msg: wire.Observation) -> None:
+        if self._step_ok(key, rid, msg.step):
+            self._pending.append((rid, conv.obs_from_wire(msg)))
+
+    def _step_ok(self, key: str, rid: int, step: int) -> bool:
+        """May robot ``rid`` take a measurement of ``step`` now (see the module docstring)?"""
+        state = self.cores[rid].s
+        cur = state.step if state is not None else None
+        if cur is not None and not cur <= step <= cur + _STEP_WINDOW and not self._rejoin(rid, cur, step):
+            self.drops.drop(key, "stale_step", f"step {step}, robot at {cur}")
+            return False  # an old or far-future measurement never rewinds or hijacks a robot's step
+        self._last_input_s[rid] = asyncio.get_running_loop().time()
+        self.channel.advance(step)
+        return True
+
+    def _route_pose(self, sample: Sample) -> None:
+        """A robot's own localization (no sim). A pose that fails validation (not finite, covariance not PSD,
+        another robot's id, ...) is a counted drop; if its step can still be read, the robot runs that step on
+        its last estimate carried forward and inflated (``ObsIn`` without a measurement), never on the bad one."""
+        rid = self._pose_rid.get(sample.key)
+        io = self.robot_io
+        if rid is None or rid not in self.cores or io is None:
+            self.drops.drop(sample.key, "bad_key")
+            return
+        x: NDArray[np.float64] | None = None
+        cov: NDArray[np.float64] | None = None
+        try:
+            msg = codec.decode(sample.payload, wire.Pose)
+            if msg.rid != rid:
+                raise codec.DecodeError("sender_mismatch", f"pose key of robot {rid}, payload says {msg.rid}")
+            step, x, cov = msg.step, np.asarray(msg.x_hat), np.asarray(msg.cov)
+        except codec.DecodeError as exc:
+            self.drops.drop(sample.key, exc.reason, str(exc))
+            peeked = codec.peek_step(sample.payload)
+            if peeked is None:
+                return
+            step, x, cov = peeked, None, None
+        if self._step_ok(sample.key, rid, step):
+            self._pending.append((rid, core.ObsIn(step, x, cov, io.target(rid, step))))
 
     def _rejoin(self, rid: int, cur: int, step: int) -> bool:
         """May robot ``rid`` (at step ``cur``) jump to ``step``, beyond its window? Only forward, and only if it
@@ -338,30 +433,47 @@ class AgentHost:
         return True
 
     def _wanted(self, sender: int, step: int, kind: str) -> bool:
-        """Would any local robot take (or hold) a ``step`` ``kind`` message of ``sender``? Mirrors the routing
-        above (a robot whose partners of that phase are fixed without the sender does not take it)."""
+        """Could any local robot use a ``step`` ``kind`` message of ``sender``? Not if its step is over for
+        every one of them, or every one at that step has its partners of that phase fixed without the sender."""
         for r, c in self.cores.items():
             if r == sender:
                 continue
-            known = self._links.get(r)
-            if known is None or (known[0] < step and step - known[0] <= _STEP_WINDOW):
+            if c.s is None:
                 return True
-            if known[0] == step and (not self.radio_filter or sender in known[1]) and \
-                    not c.ignores(kind, sender, step):
+            cur = c.s.step
+            if cur < step <= cur + _STEP_WINDOW or (step == cur and not c.ignores(kind, sender, step)):
                 return True
         return False
 
     async def _flush(self) -> None:
-        """Hand each robot everything that arrived for it, as one batch (in arrival order)."""
-        while self._pending:
-            pend, self._pending = self._pending, []
-            batches: dict[int, list[core.Event]] = defaultdict(list)
-            for rid, ev in pend:
-                batches[rid].append(ev)
-            now = self._now_ns()
-            for rid in sorted(batches):
-                if rid in self.cores:  # not killed meanwhile
-                    await self._turn(rid, batches[rid], now)
+        """Hand each robot everything that arrived for it, as one batch (in arrival order); then close the
+        rounds the channel will deliver nothing more of, and repeat while that gives the robots more to do."""
+        while True:
+            while self._pending:
+                pend, self._pending = self._pending, []
+                batches: dict[int, list[core.Event]] = defaultdict(list)
+                for rid, ev in pend:
+                    batches[rid].append(ev)
+                now = self._now_ns()
+                for rid in sorted(batches):
+                    if rid in self.cores:  # not killed meanwhile
+                        await self._turn(rid, batches[rid], now)
+            if not self.channel.close_rounds:
+                return
+            for rid, c in self.cores.items():
+                st = c.s
+                if st is None or not (st.phase == "beacon" or self.channel.had_drops(rid, st.step)):
+                    continue
+                a = c.awaiting()
+                if a is None:
+                    continue
+                tag = (a.step, a.phase, a.round)
+                if self._closed_sent.get(rid) != tag and self.channel.round_over(rid, a):
+                    self._closed_sent[rid] = tag
+                    self.channel.stats.rounds_closed += 1
+                    self._pending.append((rid, core.RoundClosed(a.step, a.phase, a.round)))
+            if not self._pending:
+                return
 
     async def _feed(self, rid: int, ev: core.Event) -> None:
         await self._turn(rid, [ev], self._now_ns())
@@ -402,7 +514,7 @@ class AgentHost:
                 edges = self.cores[rid].enforced_tree()
                 self.stats.published_by[rid] += 1
                 msg: wire.Message = conv.command_to_wire(rid, self._with_host_diag(rid, eff), edges)
-                await self._publish(keyexpr.cmd(self.ns, rid), msg)
+                await self._publish(self._cmd_key(rid), msg)
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
             elif isinstance(eff, core.Publish):
@@ -416,6 +528,9 @@ class AgentHost:
                 self.stats.published += 1
                 self.stats.published_by[rid] += 1
 
+    def _cmd_key(self, rid: int) -> str:
+        return keyexpr.cmd(self.ns, rid) if self.robot_io is None else self.robot_io.cmd_key(rid)
+
     async def _publish(self, key: str, msg: wire.Message) -> None:
         await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
 
@@ -425,7 +540,9 @@ class AgentHost:
         if rid == self._lead:
             diag["host_bad_dropped"] = float(self.drops.total)
             diag.update({DROP_DIAG_PREFIX + reason: float(n) for reason, n in self.drops.counts().items()})
-            diag["host_fault_dropped"] = float(self.transport.stats.dropped_by_fault)
+            ch = self.channel.stats
+            diag["host_fault_dropped"] = float(ch.fault_dropped)
+            diag.update(host_channel_offered=float(ch.offered), host_rounds_closed=float(ch.rounds_closed))
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
                         host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s)
@@ -448,13 +565,3 @@ def _memory_mb() -> dict[str, float]:
                 out["host_rss_anon_mb"] = int(line.split()[1]) / 1024.0
                 break
     return out
-
-
-def _sender(ev: core.Event) -> int:
-    if isinstance(ev, core.TreeIn):
-        return ev.msg.sender
-    if isinstance(ev, core.AdmmIn):
-        return ev.packet.sender
-    if isinstance(ev, core.BeaconIn):
-        return ev.sender
-    return -1

@@ -50,12 +50,11 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Literal
 
-from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace, validate_namespace
 from transport.zenoh_transport import ZenohSettings
 
 from .node import CHILD_ENV, format_ids, set_parent_death_signal
-from .run import RunError, RunOptions, host_layout, prepare
+from .run import RunError, RunOptions, prepare
 
 Topology = Literal["router", "peer"]
 DEFAULT_TOPOLOGY: Topology = "router"
@@ -283,13 +282,6 @@ def chunks(n_robots: int, per_process: int) -> list[tuple[int, ...]]:
     return [tuple(range(i, min(i + per_process, n_robots))) for i in range(0, n_robots, per_process)]
 
 
-def side_chunks(n_robots: int, per_process: int, faults: FaultPlan) -> list[tuple[int, ...]]:
-    """:func:`chunks` within each side of the partitions: a process's fault layer decides partitions for one
-    receiver, so all the robots of a process must be on the same side of every partition."""
-    out: list[tuple[int, ...]] = []
-    for rids, _ in host_layout(n_robots, faults):
-        out += [tuple(rids[i:i + per_process]) for i in range(0, len(rids), per_process)]
-    return sorted(out)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -442,7 +434,7 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     ns = launch.namespace or fresh_namespace()
     entry = launch.listen or (f"tcp/127.0.0.1:{free_port()}",)
     per = launch.agents_per_process or auto_agents_per_process(n)
-    groups = side_chunks(n, per, p.faults) if opts.method == "dec-lct" else []
+    groups = chunks(n, per) if opts.method == "dec-lct" else []
     faults = FaultSchedule.plan(kills, launch.pauses, groups, p.steps, p.out) if kills or launch.pauses else None
     common = ["--namespace", ns, "--lease-ms", str(launch.lease_ms)]
     if launch.topology == "router":
@@ -458,8 +450,8 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     sim_argv = ["sim", *experiment_argv(opts), *common, *sim_net, "--out", str(p.out),
                 "--wait-agents-s", repr(launch.wait_agents_s), "--step-deadline-s", repr(opts.step_deadline_s),
                 "--run-info", json.dumps(info)]
-    if opts.realtime_hz is not None:
-        sim_argv += ["--realtime", repr(opts.realtime_hz)]
+    pacing = [] if opts.realtime_hz is None else ["--realtime", repr(opts.realtime_hz)]
+    sim_argv += pacing
     if opts.figures:
         sim_argv.append("--figures")
     if not opts.progress:
@@ -482,7 +474,8 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
                 agents = {ids: swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
                                                                         *experiment_argv(opts), *fault_argv(opts),
                                                                         *common, *node_net,
-                                                                        *([] if launch.bundle else ["--no-bundle"])])
+                                                                        *([] if launch.bundle else ["--no-bundle"]),
+                                                                        *pacing])
                           for ids in groups}
                 if faults is not None:
                     faults.bind(agents)

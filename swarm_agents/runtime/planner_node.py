@@ -1,8 +1,9 @@
 """The central planner as a node on the bus: every observation in, every command out (centralised methods).
 
 It keeps one estimator per robot (the same raw or Kalman filter a robot would run) and calls
-:class:`swarm_agents.core.central.CentralPlanner` once all live robots' observation and links of a step are
-in. It is the reference the agents are graded against and the home of the baselines.
+:class:`swarm_agents.core.central.CentralPlanner` once the step's radio model and every live robot's
+observation are in (the planner is the centralised reference: it may see the radio, a robot's core never
+does). It is the reference the agents are graded against and the home of the baselines.
 """
 
 from __future__ import annotations
@@ -42,12 +43,12 @@ class PlannerNode:
     async def start(self) -> None:
         """Subscribe (before the sim publishes its first step)."""
         self._subs = [await self.transport.subscribe(keyexpr.all_obs(self.ns)),
-                      await self.transport.subscribe(keyexpr.all_links(self.ns))]
+                      await self.transport.subscribe(keyexpr.radio(self.ns))]
 
     async def run(self, steps: int) -> None:
         if not self._subs:
             await self.start()
-        obs_sub, links_sub = self._subs
+        obs_sub, radio_sub = self._subs
         queue: asyncio.Queue[tuple[str, object]] = asyncio.Queue()
 
         async def pump(kind: str, sub: Subscription) -> None:
@@ -55,20 +56,19 @@ class PlannerNode:
                 while True:
                     queue.put_nowait((kind, await sub.get()))
 
-        pumps = [asyncio.create_task(pump("obs", obs_sub)), asyncio.create_task(pump("links", links_sub))]
+        pumps = [asyncio.create_task(pump("obs", obs_sub)), asyncio.create_task(pump("radio", radio_sub))]
         try:
             obs: dict[int, dict[int, wire.Observation]] = {}
-            links: dict[int, dict[int, wire.Links]] = {}
+            radio: dict[int, wire.Radio] = {}
             for k in range(steps):
                 while True:
                     cur_obs = obs.get(k, {})
-                    alive = next(iter(cur_obs.values())).alive if cur_obs else None
-                    if alive is not None and all(r in cur_obs for r in alive) and \
-                            all(r in links.get(k, {}) for r in alive):
+                    r_k = radio.get(k)
+                    if r_k is not None and all(r in cur_obs for r in r_k.alive):
                         break
                     kind, sample = await queue.get()
-                    self._absorb(kind, sample, k, obs, links)
-                await self._plan(k, obs.pop(k), links.pop(k))
+                    self._absorb(kind, sample, k, obs, radio)
+                await self._plan(k, obs.pop(k), radio.pop(k))
         finally:
             for p in pumps:
                 p.cancel()
@@ -76,24 +76,24 @@ class PlannerNode:
                 s.close()
 
     def _absorb(self, kind: str, sample: object, k: int, obs: dict[int, dict[int, wire.Observation]],
-                links: dict[int, dict[int, wire.Links]]) -> None:
+                radio: dict[int, wire.Radio]) -> None:
         from transport.base import Sample
 
         assert isinstance(sample, Sample)
-        rid = keyexpr.parse_rid(sample.key, "obs" if kind == "obs" else "links")
         try:
             if kind == "obs":
+                rid = keyexpr.parse_rid(sample.key, "obs")
                 m = codec.decode(sample.payload, wire.Observation, key_rid=rid, step_window=(k, k + 2))
                 obs.setdefault(m.step, {})[m.rid] = m
             else:
-                ln = codec.decode(sample.payload, wire.Links, key_rid=rid, step_window=(k, k + 2))
-                links.setdefault(ln.step, {})[ln.rid] = ln
+                ln = codec.decode(sample.payload, wire.Radio, step_window=(k, k + 2))
+                radio.setdefault(ln.step, ln)
         except codec.DecodeError as exc:
             self.drops.drop(sample.key, exc.reason, str(exc))
 
-    async def _plan(self, k: int, obs: dict[int, wire.Observation], links: dict[int, wire.Links]) -> None:
+    async def _plan(self, k: int, obs: dict[int, wire.Observation], radio: wire.Radio) -> None:
         n = self.n
-        alive = sorted(obs)
+        alive = sorted(r for r in obs if r in set(radio.alive))
         x = np.zeros((n, 2))
         cov = np.tile(np.eye(2), (n, 1, 1))
         tgt = np.zeros((n, 2))
@@ -101,7 +101,7 @@ class PlannerNode:
             o = obs[r]
             est = self.estimators[r].update(np.asarray(o.x_hat), np.asarray(o.cov), self.last_u[r])
             x[r], cov[r], tgt[r] = est.x_hat, est.cov, np.asarray(o.target)
-        edges = {(min(r, j), max(r, j)) for r, ln in links.items() for j in ln.neighbors}
+        edges = {(min(i, j), max(i, j)) for i, j in radio.links}
         plan = self.planner.plan(x, cov, tgt, sorted(edges), live=alive)
         infeasible = plan.qp_status not in (None, "optimal")
         for r in alive:

@@ -4,12 +4,9 @@
 method) on one in-memory bus in one process, on a virtual-time event loop (deterministic; delays cost no
 wall time). The Zenoh launcher (:mod:`launcher`) reuses :func:`prepare` and :func:`finish`.
 
-Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to a
-:class:`FaultyTransport` under the agents (agent-to-agent keys only). Partitions are decided on the receive side
-and need the receiver's id, so with partitions the robots are split over one :class:`AgentHost` per side (per
-combination of sides, for several partitions), each on its own faulty transport whose ``receiver_rid`` is the
-side's lowest id: every robot of a host is on the same side, so that id stands for all of them. Without
-partitions one host holds every robot (the fault layer then decides per host, not per robot). ``kills``
+Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to the channel of the
+one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
+radio, exactly as in each agent process over Zenoh). ``kills``
 ((rid, step) pairs) stop a robot at a step: the sim freezes it (``SimServer.kill_at``) and its host stops its
 core and withdraws its liveliness token when the step before is recorded, so the others get ``PeerLost``.
 """
@@ -35,8 +32,8 @@ from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
 from swarm_agents.core.config import METHODS, ConfigError, ControlConfig
 from transport.droplog import merge_counts
-from transport.fault import FaultPlan, FaultyTransport, Partition
-from transport.keyexpr import fresh_namespace, is_agent_to_agent
+from transport.fault import FaultPlan, Partition
+from transport.keyexpr import fresh_namespace
 from transport.memory import MemoryBus, MemoryTransport
 
 from .host import DROP_DIAG_PREFIX, AgentHost
@@ -143,40 +140,22 @@ def sim_settings(p: Prepared) -> SimSettings:
     return SimSettings(steps=p.steps, step_deadline_s=p.opts.step_deadline_s, realtime_hz=p.opts.realtime_hz)
 
 
+def lockstep(p: Prepared) -> bool:
+    """Lockstep simulation (no ``--realtime``): the channel closes rounds, no early close."""
+    return p.opts.realtime_hz is None
+
+
 def make_cores(p: Prepared, rids: list[int]) -> list[AgentCore]:
-    timing = AgentTiming(round_timeout_ns=int(p.opts.round_timeout_ms * 1e6))
+    timing = AgentTiming(round_timeout_ns=int(p.opts.round_timeout_ms * 1e6), early_close=not lockstep(p))
     return [AgentCore(r, p.groups[r], len(p.groups), p.cfg, p.opts.method, timing) for r in rids]
-
-
-def partition_side(rid: int, faults: FaultPlan) -> tuple[int, ...]:
-    """Which group of each partition ``rid`` is in (-1: none); robots with equal sides are never cut apart."""
-    return tuple(next((i for i, g in enumerate(part.groups) if rid in g), -1) for part in faults.partitions)
-
-
-def host_layout(n_robots: int, faults: FaultPlan) -> list[tuple[list[int], int | None]]:
-    """The robot ids of each in-memory agent host and the receiver id its fault layer decides partitions for
-    (see the module docstring): one host of every robot without partitions, else one host per side."""
-    if not faults.partitions:
-        return [(list(range(n_robots)), None)]
-    sides: dict[tuple[int, ...], list[int]] = {}
-    for rid in range(n_robots):
-        sides.setdefault(partition_side(rid, faults), []).append(rid)
-    return [(rids, rids[0]) for _, rids in sorted(sides.items(), key=lambda kv: kv[1][0])]
 
 
 async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     bus = MemoryBus()
     ns = fresh_namespace(prefix="mem")
     sim_t = MemoryTransport(bus, "sim")
-    layout = host_layout(len(p.groups), p.faults) if p.opts.method == "dec-lct" else [([], None)]
-    node_ts: list[Any] = []
-    for i, (_, receiver) in enumerate(layout):
-        t: Any = MemoryTransport(bus, "agents" if len(layout) == 1 else f"agents-{i}")
-        if not p.faults.is_noop:
-            t = FaultyTransport(t, p.faults, seed=p.opts.seed, receiver_rid=receiver, namespace=ns,
-                                applies_to=is_agent_to_agent)
-        node_ts.append(t)
-    node_t = node_ts[0]
+    node_t = MemoryTransport(bus, "agents")
+    node_ts = [node_t]
     kills: dict[int, list[int]] = {}
     for rid, step in p.opts.kills:
         kills.setdefault(step, []).append(rid)
@@ -204,15 +183,14 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     planner: PlannerNode | None = None
     workers: list[asyncio.Task[None]] = []
     if p.opts.method == "dec-lct":
-        for (rids, _), t in zip(layout, node_ts, strict=True):
-            # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
-            host = AgentHost(make_cores(p, rids), t, ns, peer_lost_grace_s=0.0)
-            hosts.append(host)
-            host_of.update(dict.fromkeys(rids, host))
-        for host in hosts:
-            await host.start()
-        workers = [asyncio.create_task(host.run(), name=f"agent host {i} (robots {rids[0]}..{rids[-1]})")
-                   for i, ((rids, _), host) in enumerate(zip(layout, hosts, strict=True))]
+        rids = list(range(len(p.groups)))
+        # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
+        host = AgentHost(make_cores(p, rids), node_t, ns, peer_lost_grace_s=0.0, faults=p.faults,
+                         seed=p.opts.seed, close_rounds=lockstep(p))
+        hosts.append(host)
+        host_of.update(dict.fromkeys(rids, host))
+        await host.start()
+        workers = [asyncio.create_task(host.run(), name=f"agent host (robots {rids[0]}..{rids[-1]})")]
         kill(0)
     else:
         planner = PlannerNode(p.cfg, p.opts.method, p.groups, node_t, ns)
@@ -240,14 +218,21 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     drop_logs = [sim.drops, *(h.drops for h in hosts), *([planner.drops] if planner is not None else [])]
     stats = {
         "messages_sent": sim_t.stats.messages_sent + sum(t.stats.messages_sent for t in node_ts),
-        "messages_dropped_fault": int(sum(getattr(t.stats, "dropped_by_fault", 0) for t in node_ts)),
+        "messages_dropped_fault": int(sum(h.channel.stats.fault_dropped for h in hosts)),
         "bad_messages_dropped": sum(d.total for d in drop_logs),
         "bad_messages_by_reason": merge_counts(*(d.counts() for d in drop_logs)),
         "missing_commands": sim.stats.missing_commands,
         "extra": {"killed_robots": sorted(r for h in hosts for r in h.killed),
-                  "peers_lost": int(sum(h.stats.peers_lost for h in hosts)), "agent_hosts": len(hosts)},
+                  "peers_lost": int(sum(h.stats.peers_lost for h in hosts)), "agent_hosts": len(hosts),
+                  "channel": channel_summary(hosts)},
     }
     return records, stats
+
+
+def channel_summary(hosts: list[AgentHost]) -> dict[str, int]:
+    """The channels' counters over the hosts (``summary.json`` ``extra.channel``)."""
+    keys = ("offered", "out_of_range", "fault_dropped", "delayed", "duplicated", "delivered", "rounds_closed")
+    return {k: int(sum(getattr(h.channel.stats, k) for h in hosts)) for k in keys}
 
 
 class AgentCrashed(RuntimeError):
@@ -306,6 +291,10 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                                                           if r.metrics.lambda2_min_subgroup <= DISCONNECTED_TOL),
                        "kills": [list(k) for k in p.opts.kills],
                        "round_deadlines_fired": deadlines_fired,
+                       "rounds_closed_by_shell": int(sum(d.get("rounds_closed_by_shell", 0) for r in records
+                                                         for d in r.diags.values())),
+                       "beacon_copies": p.cfg.beacon_copies,
+                       "beacon_loss": p.faults.drop ** p.cfg.beacon_copies,
                        "admm_rounds_median": _median([max((d.get("admm_rounds", 0) for d in r.diags.values()),
                                                           default=0) for r in records]),
                        "faults": _faults_json(p.faults),

@@ -64,11 +64,7 @@ _PHASES = frozenset(get_args(Phase))
 
 
 def obs_from_wire(m: wire.Observation) -> core.ObsIn:
-    return core.ObsIn(m.step, np.asarray(m.x_hat), np.asarray(m.cov), np.asarray(m.target), tuple(m.alive))
-
-
-def links_from_wire(m: wire.Links) -> core.LinksIn:
-    return core.LinksIn(m.step, tuple(m.neighbors))
+    return core.ObsIn(m.step, np.asarray(m.x_hat), np.asarray(m.cov), np.asarray(m.target))
 
 
 def command_to_wire(rid: int, c: core.CommandOut, edges: tuple[tuple[int, int], ...]) -> wire.Command:

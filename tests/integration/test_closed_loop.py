@@ -87,6 +87,7 @@ def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
     dec, rows = _run(runs, method="dec-lct", seed=0)
     central, _ = _run(runs, method="central-lct", seed=0)
     assert dec["steps_completed"] == 250
+    assert dec["round_deadlines_fired"] == 0  # fault-free lockstep: the channel closes every beacon round
     assert _connected_every_step(rows)
     assert abs(dec["mean_perturbation"] - central["mean_perturbation"]) <= 0.10 * central["mean_perturbation"]
     assert np.isfinite(np.asarray(dec["final_positions"])).all()
@@ -106,7 +107,9 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
     assert _connected_every_step(rows)
     assert summary["messages_dropped_by_fault"] > 0
     fallbacks = summary["fallback_steps"]
-    assert fallbacks["timeouts"] > 0 and fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
+    # the channel knows what it dropped: it ends those rounds itself, a lost message costs no round deadline
+    assert summary["rounds_closed_by_shell"] > 0
+    assert fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
 
 
 @CENTRAL

@@ -2,22 +2,26 @@
 
 Two ``swarm run --transport zenoh`` runs of the same seed go side by side; the test joins the second one from
 outside (a Zenoh client of its router, from ``run.json``) and, after every step it sees on the step telemetry,
-publishes a burst of garbage on every message kind an agent process consumes (``sim/obs``, ``sim/links``,
+publishes a burst of garbage on every message kind an agent process consumes (``sim/obs``, ``sim/radio``,
 ``agent/*/beacon|tree|admm``, ``ctl/stop``, liveliness) and the sim consumes (``agent/*/cmd``): random bytes,
 random msgpack and mutated valid messages (hypothesis), NaN and infinite floats, huge lists, oversized payloads,
 wrong versions and type tags, a sender id in the payload other than the key's (spoofing, commands included),
-steps the receivers have finished, malformed keys, and fake liveliness tokens. Every payload is checked
-before it is sent to be one no receiver may act on (:func:`never_valid`), so the premise "the garbage is
-never valid" is part of the test. Pinned: the run completes with exit 0; every step is in ``metrics.csv``
-and ``recording.mcap``; per-step metrics (except wall time), recorded truth, applied commands and final
-positions are identical to the clean run; ``summary.json`` counts the dropped garbage, per reason too
-(``bad_messages_by_reason``: the sim's own counts plus the agents', which ride in their commands' diagnostics
-as ``host_drop_<reason>``), and every reason the corpus is sure to provoke is counted.
+malformed radio models (self loops, duplicate ids), steps the receivers have finished, malformed keys, and
+fake liveliness tokens. Every payload is checked before it is sent to be one no receiver may act on
+(:func:`never_valid`), so the premise "the garbage is never valid" is part of the test. Pinned: the run
+completes with exit 0; every step is in ``metrics.csv`` and ``recording.mcap``; per-step metrics (except wall
+time), recorded truth, applied commands and final positions are identical to the clean run; ``summary.json``
+counts the dropped garbage, per reason too (``bad_messages_by_reason``: the sim's own counts plus the agents',
+which ride in their commands' diagnostics as ``host_drop_<reason>``), and every reason the corpus is sure to
+provoke is counted.
 
-Left out on purpose, because the runtime acts on them today (see the report of issue 5): a valid command on
-a key that names no robot (``<ns>/agent/x/cmd``: the sim decodes it without a sender check and applies
-it), and valid ``obs``/``links`` of a step other than the current one (the agent host decodes them without
-a step window: a future observation makes the robot abandon its step, an old ``links`` rewinds its routing).
+Left out on purpose, because the runtime acts on them by design (keeping them off the bus is the ACL's job,
+deploy/zenoh/router-acl.json5): a valid ``radio`` of a step the robots have not finished (the radio has no
+sender to check; an agent host's channel takes the first radio of each step and ignores a repeat, so a forged
+one that came first would decide that step's deliveries) and a valid ``obs`` of a step within a robot's step
+window (indistinguishable from the sim's), or beyond it (the robot rejoins there if it has heard nothing for
+``resync_after_s``, which a slow step can make true). Valid payloads on keys that name no robot are not sent
+(those keys get random msgpack only), so :func:`never_valid` does not vouch for them.
 """
 
 from __future__ import annotations
@@ -55,15 +59,19 @@ RUN_TIMEOUT_S = 240.0
 T = TypeVar("T")
 
 # The message classes by the key kind that carries them, and who consumes them.
-AGENT_KINDS: dict[str, type[wire.Message]] = {"obs": wire.Observation, "links": wire.Links, "beacon": wire.Beacon,
+AGENT_KINDS: dict[str, type[wire.Message]] = {"obs": wire.Observation, "radio": wire.Radio, "beacon": wire.Beacon,
                                               "tree": wire.TreeMsg, "admm": wire.AdmmMsg}
 KINDS: dict[str, type[wire.Message]] = {**AGENT_KINDS, "cmd": wire.Command}
-KEYS: dict[str, Callable[[str, int], str]] = {"obs": keyexpr.obs, "links": keyexpr.links, "beacon": keyexpr.beacon,
-                                              "tree": keyexpr.tree, "admm": keyexpr.admm, "cmd": keyexpr.cmd}
-BAD_KEYS: dict[str, Callable[[str], str]] = {  # keys the subscriptions match but that name no robot
-    "obs": lambda ns: f"{ns}/sim/obs/07", "links": lambda ns: f"{ns}/sim/links/x",
-    "beacon": lambda ns: f"{ns}/agent/x/beacon", "tree": lambda ns: f"{ns}/agent/01/tree",
-    "admm": lambda ns: f"{ns}/agent/-1/admm", "cmd": lambda ns: f"{ns}/agent/x/cmd",
+KEYS: dict[str, Callable[[str, int], str]] = {  # the key robot rid's message of a kind is published on
+    "obs": keyexpr.obs, "radio": lambda ns, rid: keyexpr.radio(ns), "beacon": keyexpr.beacon,
+    "tree": keyexpr.tree, "admm": keyexpr.admm, "cmd": keyexpr.cmd,
+}
+UNKEYED = frozenset({"radio"})  # one key for the whole run: no robot id in the key, no sender in the payload
+BAD_KEYS: dict[str, Callable[[str], str]] = {  # keys that name no robot, and that the subscriptions match
+    "obs": lambda ns: f"{ns}/sim/obs/07", "beacon": lambda ns: f"{ns}/agent/x/beacon",
+    "tree": lambda ns: f"{ns}/agent/01/tree", "admm": lambda ns: f"{ns}/agent/-1/admm",
+    "cmd": lambda ns: f"{ns}/agent/x/cmd",
+    "radio": lambda ns: f"{ns}/sim/radio/x",  # below the radio key: no subscription may match it
 }
 COV = np.array([[0.003, 0.0], [0.0, 0.004]])
 
@@ -76,9 +84,9 @@ def template(kind: str, rid: int, step: int) -> wire.Message:
     """A valid message of ``kind`` from robot ``rid`` at ``step`` (what a well-behaved sender would publish)."""
     other = (rid + 1) % N_ROBOTS
     if kind == "obs":
-        return wire.Observation(rid, step, vec(0.1, -0.2), COV, vec(1.0, 0.0), N_ROBOTS, tuple(range(N_ROBOTS)))
-    if kind == "links":
-        return wire.Links(rid, step, (other,))
+        return wire.Observation(rid, step, vec(0.1, -0.2), COV, vec(1.0, 0.0), N_ROBOTS)
+    if kind == "radio":  # the sim's radio model (rid only picks the link)
+        return wire.Radio(step, tuple(range(N_ROBOTS)), ((min(rid, other), max(rid, other)),))
     if kind == "beacon":
         return wire.Beacon(rid, step, vec(0.1, -0.2), COV, vec(0.3, 0.0), 0, [(rid, other)])
     if kind == "tree":
@@ -101,17 +109,19 @@ def pack(obj: object) -> bytes:
 def never_valid(kind: str, key: str, payload: bytes, done_step: int) -> bool:
     """Must every receiver reject or ignore ``payload`` on ``key`` once every robot finished ``done_step``?
 
-    Yes if it does not decode (with the key's sender id), or if it is of a step already finished: for the
-    sim a command of step <= ``done_step`` (it collects ``done_step + 1``); for an agent a message of a step
-    before ``done_step`` (the core drops it as stale). Valid ``links`` of any step and valid payloads on keys
-    that name no robot are excluded (the runtime acts on them today: see the module docstring).
+    Yes if it does not decode (with the key's sender id; a radio names none), or if it is of a step already
+    finished: for the sim a command of step <= ``done_step`` (it collects ``done_step + 1``); for an agent
+    host a message of a step before ``done_step`` (an observation is dropped as ``stale_step``, a peer message
+    is of a step over for every robot, and the channel ignores a radio of a step it already has: every host
+    has had the radio of each step its robots finished, which they could not finish without it). Valid
+    payloads on keys that name no robot are excluded (see the module docstring).
     """
-    rid = keyexpr.parse_rid(key, kind)  # type: ignore[arg-type]
+    rid = None if kind in UNKEYED else keyexpr.parse_rid(key, kind)  # type: ignore[arg-type]
     try:
         msg = codec.decode(payload, KINDS[kind], key_rid=rid)
     except codec.DecodeError:
         return True
-    if rid is None or kind == "links":
+    if rid is None and kind not in UNKEYED:
         return False
     step = getattr(msg, "step", None)
     assert isinstance(step, int)
@@ -189,19 +199,21 @@ def fixed_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
     """The hand-written defects of one kind for key robot ``rid`` (the sim collects ``done_step + 1``)."""
     now = done_step + 1
     good = wire_of(template(kind, rid, now))
-    floats = {"obs": "x_hat", "links": "neighbors", "beacon": "u_nom", "tree": "records", "admm": "own",
-              "cmd": "u"}[kind]
+    other = (rid + 1) % N_ROBOTS
+    floats = {"obs": "x_hat", "beacon": "u_nom", "tree": "records", "admm": "own", "cmd": "u"}.get(kind)
     for bad in (math.nan, math.inf, -math.inf):
         obj = dict(good)
         if kind == "tree":
             obj["records"] = [{**good["records"][0], "weights": [bad]}]
-        elif kind == "links":
-            obj["neighbors"] = [bad]
+        elif kind == "radio":  # no float field: a float where a robot id belongs
+            obj["links"] = [[rid, bad]]
         else:
+            assert floats is not None
             obj[floats] = [bad, 0.0]
         yield pack(obj)
-    for version in (2, 0, "1", None, True):
-        yield pack({**good, "v": version})
+    version = wire.Message.VERSION
+    for v in (version + 1, version - 1, str(version), float(version), None, True):
+        yield pack({**good, "v": v})
     yield pack({k: v for k, v in good.items() if k != "v"})
     yield pack({**good, "type": "cmd" if kind != "cmd" else "beacon"})  # a valid message of the wrong kind
     yield pack({**good, "type": "teleport"})
@@ -209,11 +221,21 @@ def fixed_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
     yield pack({k: v for k, v in good.items() if k != "step"})
     yield pack({**good, "step": -1})
     yield pack({**good, "step": 2**64 - 1})
-    yield pack({**good, "rid": True})
-    yield pack({**good, "rid": str(rid)})
-    yield codec.encode(template(kind, (rid + 1) % N_ROBOTS, now))  # spoofed: the payload names another robot
-    yield codec.encode(template(kind, 10_000 + rid, now))  # a robot that does not exist, on a real robot's key
-    if done_step >= 2 and kind != "links":
+    if kind in UNKEYED:  # a radio names no sender (nothing to spoof): malformed robot ids and links instead
+        yield pack({**good, "alive": [True, rid]})
+        yield pack({**good, "alive": [str(rid)]})
+        yield pack({**good, "alive": [rid, other, rid]})  # a robot twice
+        yield pack({**good, "alive": [-1]})
+        yield pack({**good, "links": [[rid, rid]]})  # a self loop
+        yield pack({**good, "links": [[rid, other, other]]})
+        yield pack({**good, "links": [[-1, rid]]})
+        yield pack({**good, "links": [rid, other]})  # ids where the pairs belong
+    else:
+        yield pack({**good, "rid": True})
+        yield pack({**good, "rid": str(rid)})
+        yield codec.encode(template(kind, other, now))  # spoofed: the payload names another robot
+        yield codec.encode(template(kind, 10_000 + rid, now))  # a robot that does not exist, on a real robot's key
+    if done_step >= 2:
         yield codec.encode(template(kind, rid, done_step - 2))  # valid, but of a finished step
     if kind == "cmd" and done_step >= 0:
         yield codec.encode(template(kind, rid, done_step))  # the step the sim just integrated
@@ -226,7 +248,7 @@ def large_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
     """Large ones (for one robot's keys per step): a list beyond msgpack's length limit, a long list of the
     wrong shape."""
     good = wire_of(template(kind, rid, done_step + 1))
-    huge = {"obs": "alive", "links": "neighbors", "beacon": "tree_edges", "tree": "have", "admm": "copies",
+    huge = {"obs": "target", "radio": "links", "beacon": "tree_edges", "tree": "have", "admm": "copies",
             "cmd": "edges"}[kind]
     yield pack({**good, huge: list(range(70_000))})
     yield pack({**good, huge: [[i, i + 1, "x"] for i in range(9_000)]})
@@ -234,8 +256,14 @@ def large_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
 
 def big_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
     """Expensive ones, sent now and then: over the size limit, and a large valid-shaped spoofed message (the
-    receiver validates all of it before it compares the sender ids)."""
+    receiver validates all of it before it compares the sender ids; a radio, which names no sender, has a
+    self loop as its last link instead)."""
     yield b"\x00" * (codec.DEFAULT_MAX_BYTES + 1)
+    if kind in UNKEYED:
+        radio = wire_of(template(kind, rid, done_step + 1))
+        radio["links"] = [[i % N_ROBOTS, (i + 1) % N_ROBOTS] for i in range(20_000)] + [[rid, rid]]
+        yield pack(radio)
+        return
     spoof = wire_of(template(kind, (rid + 1) % N_ROBOTS, done_step + 1))
     if kind == "tree":
         spoof["records"] = [{"node": i, "nbrs": [i + 1], "weights": [0.5], "group": 0} for i in range(5_000)]
@@ -268,14 +296,15 @@ class Injector:
         """Garbage on every kind, every robot's key, a bad key, ``ctl/stop`` and liveliness."""
         ns, c = self.ns, self.corpus
         for kind in KINDS:
-            for rid in range(N_ROBOTS):
+            keyed = kind not in UNKEYED  # a radio has one key: its cases once per burst, for a rotating link
+            for rid in range(N_ROBOTS) if keyed else (self.bursts % N_ROBOTS,):
                 key = KEYS[kind](ns, rid)
                 for payload in fixed_cases(kind, rid, done_step):
                     await self.send(kind, key, payload, done_step)
                 if rid == self.bursts % N_ROBOTS:
                     for payload in large_cases(kind, rid, done_step):
                         await self.send(kind, key, payload, done_step)
-                if self.bursts % 20 == 0 and rid == self.bursts // 20 % N_ROBOTS:
+                if self.bursts % 20 == 0 and (rid == self.bursts // 20 % N_ROBOTS or not keyed):
                     for payload in big_cases(kind, rid, done_step):
                         await self.send(kind, key, payload, done_step)
             for i in c.take(4):
@@ -299,8 +328,9 @@ class Injector:
         """Nothing but a valid ``Control("stop")`` may stop the agents."""
         key = keyexpr.ctl(self.ns, "stop")
         stop = wire_of(wire.Control("stop"))
-        for payload in (pack({**stop, "v": 2}), pack({**stop, "extra": 1}), pack({**stop, "kind": 1}),
-                        codec.encode(wire.Control("stopp")), codec.encode(wire.Links(0, 0, ())), b"\x00stop"):
+        for payload in (pack({**stop, "v": stop["v"] + 1}), pack({**stop, "extra": 1}), pack({**stop, "kind": 1}),
+                        codec.encode(wire.Control("stopp")), codec.encode(wire.Radio(0, (0, 1), ((0, 1),))),
+                        b"\x00stop"):
             assert not is_stop(payload)
             await self.zt.publish(key, payload, QoS.CONTROL)
             self.sent["ctl"] += 1
@@ -429,8 +459,11 @@ def test_garbage_on_every_kind_never_changes_a_live_run(tmp_path: Path) -> None:
     by_reason = summary["bad_messages_by_reason"]
     assert sum(by_reason.values()) == summary["bad_messages_dropped"], by_reason
     provoked = {"not_msgpack", "bad_version", "unknown_type", "unexpected_type", "unknown_field", "missing_field",
-                "not_finite", "sender_mismatch", "bad_key", "too_large"}
+                "not_finite", "sender_mismatch", "bad_key", "too_large",
+                "duplicate_id"}  # a radio's alive set naming a robot twice (radio only, every burst)
     assert {r for r in provoked if by_reason.get(r, 0) > 0} == provoked, by_reason
     assert any(k.startswith("host_drop_") for s in dirty_steps for d in s["diags"].values() for k in d)
     logs = "".join(p.read_text(errors="replace") for p in (dirty_dir / "logs").glob("*.log"))
     assert "Traceback" not in logs
+    # the radio garbage reached the agent hosts and was dropped there, counted (by_reason above) and logged
+    assert f"dropped message on {keyexpr.radio(info['namespace'])}: duplicate_id" in logs

@@ -3,8 +3,9 @@
 User/password + ACL (``router-acl.json5`` as a Python router, with a generated dictionary file): a session
 without credentials, or with a wrong password, cannot open as a client, and a peer without credentials never
 gets a link, so nothing it publishes reaches the run; robot1 publishes its own command but its put on robot2's
-command key, its forged observation and robot2's liveliness token are not delivered; the sim cannot publish
-a robot's command; valid sim and robot credentials carry observations and commands both ways. ``swarm router
+command key, its forged observation, its forged radio model (``sim/radio``, which the agent hosts' channel
+follows) and robot2's liveliness token are not delivered; the sim cannot publish a robot's command; valid sim
+and robot credentials carry the radio model, observations and commands both ways. ``swarm router
 --config`` loads the same files. TLS (``router-tls.json5`` / ``client-tls.json5`` with certificates from
 ``make-test-certs.sh``): a client with the root CA connects and delivers, one without it is refused.
 
@@ -161,7 +162,7 @@ async def test_a_robot_publishes_only_on_its_own_keys(acl_files: dict[str, str])
         await await_routes(robot1, keyexpr.cmd(NS, 1), cmds, heard)
         await await_routes(sim, keyexpr.obs(NS, 2), heard)
 
-        for key in (keyexpr.cmd(NS, 2), keyexpr.beacon(NS, 2), keyexpr.obs(NS, 2), keyexpr.links(NS, 2),
+        for key in (keyexpr.cmd(NS, 2), keyexpr.beacon(NS, 2), keyexpr.obs(NS, 2), keyexpr.radio(NS),
                     keyexpr.ctl(NS, "stop"), keyexpr.telemetry_step(NS)):
             await robot1.publish(key, b"forged by robot1")
         await robot1.publish(keyexpr.cmd(NS, 1), b"own command")
@@ -199,11 +200,15 @@ async def test_valid_sim_and_robot_credentials_carry_a_step(acl_files: dict[str,
         client(endpoint, acl_files["dashboard"])
     ) as (sim, robot1, dashboard):
         cmds = await sim.subscribe(keyexpr.all_cmds(NS))
+        radio = await robot1.subscribe(keyexpr.radio(NS))
         obs = await robot1.subscribe(keyexpr.obs(NS, 1))
         telemetry = await dashboard.subscribe(keyexpr.all_telemetry(NS))
+        await await_routes(sim, keyexpr.radio(NS), radio)
         await await_routes(sim, keyexpr.obs(NS, 1), obs)
         await await_routes(sim, keyexpr.telemetry_step(NS), telemetry)
         await await_routes(robot1, keyexpr.cmd(NS, 1), cmds)
+        await sim.publish(keyexpr.radio(NS), b"radio k")
+        assert await next_payload(radio) == (keyexpr.radio(NS), b"radio k")
         await sim.publish(keyexpr.obs(NS, 1), b"obs k")
         assert await next_payload(obs) == (keyexpr.obs(NS, 1), b"obs k")
         await robot1.publish(keyexpr.cmd(NS, 1), b"cmd k")

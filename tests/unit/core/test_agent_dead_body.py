@@ -1,7 +1,8 @@
 """A dead robot is a static body: the others keep clear of where it stopped (ARCHITECTURE.md 5).
 
-Two robots; robot 1 stands between robot 0 and robot 0's target and dies after the first step. The sim
-would freeze it there; robot 0 only has robot 1's last beacon. Reference: the geometry of the closed loop
+Two robots; robot 1 stands between robot 0 and robot 0's target and dies after the first step (its
+liveliness token goes: ``PeerLost``). The sim would freeze it there; robot 0 only has robot 1's last beacon.
+Reference: the geometry of the closed loop
 (true distance between robot 0 and the frozen robot 1 at every step), and the same loop with robot 1
 still alive and standing still, which the ordinary safety rows handle.
 """
@@ -15,6 +16,8 @@ import numpy as np
 from sim_server.scenario import load_scenario
 from swarm_agents.core import agent as core
 from swarm_agents.runtime.setup import control_config
+
+from ._lockstep import run_step
 
 X0 = np.array([0.0, 0.0])
 X1 = np.array([0.3, 0.02])  # in robot 0's way, within R_c
@@ -50,21 +53,12 @@ def _closed_loop(robot1_dies: bool) -> float:
     closest = np.inf
     for k in range(STEPS):
         live = (0, 1) if (k == 0 or not robot1_dies) else (0,)
-        inbox: dict[int, list[core.Event]] = {
-            r: [core.ObsIn(k, x[r].copy(), cov, targets[r], live), core.LinksIn(k, tuple(j for j in live if j != r))]
-            for r in live}
-        u: dict[int, np.ndarray] = {}
-        while any(inbox.values()):
-            for r in live:
-                batch, inbox[r] = inbox[r], []
-                if not batch:
-                    continue
-                eff = cores[r].handle_many(batch, now_ns=0)
-                for j in live:
-                    if j != r:
-                        inbox[j] += _publishes(eff, r, k)
-                if (cmd := _command(eff)) is not None:
-                    u[r] = cmd
+        first: dict[int, list[core.Event]] = {r: [core.ObsIn(k, x[r].copy(), cov, targets[r])] for r in live}
+        if robot1_dies and k == 1:
+            first[0].insert(0, core.PeerLost(1))  # robot 1's liveliness token went away
+        step_cores = {r: cores[r] for r in live}
+        cmds, _ = run_step(step_cores, k, first, {r: [j for j in live if j != r] for r in live})
+        u = {r: c.u for r, c in cmds.items()}
         assert set(u) == set(live), f"step {k}: robots {set(live) - set(u)} did not finish"
         for r in live:
             x[r] = x[r] + cfg.dt_s * u[r]

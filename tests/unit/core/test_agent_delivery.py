@@ -10,7 +10,6 @@ without a single Tick.
 from __future__ import annotations
 
 import random
-from collections import deque
 
 import numpy as np
 import pytest
@@ -21,47 +20,22 @@ from sim_server.world import Observation, World
 from swarm_agents.core import agent as core
 from swarm_agents.runtime.setup import control_config
 
+from ._lockstep import Lose, run_step
+
 N_ROBOTS = 12
 
 
-def _event(step: int, sender: int, pub: core.Publish) -> core.Event:
-    body = pub.body
-    if isinstance(body, core.BeaconOut):
-        return core.BeaconIn(sender, step, body.x_hat, body.cov, body.u_nom, body.group, body.tree_edges)
-    if pub.kind == "tree":
-        return core.TreeIn(step, body)  # type: ignore[arg-type]
-    return core.AdmmIn(step, body)  # type: ignore[arg-type]
+def _obs(k: int, obs: Observation, r: int) -> list[core.Event]:
+    return [core.ObsIn(k, obs.measured[r], obs.cov[r], obs.targets[r])]
 
 
 def _step(cores: dict[int, core.AgentCore], k: int, obs: Observation, nbrs: list[list[int]], batched: bool,
           rng: random.Random) -> dict[int, np.ndarray]:
-    """One control step on a perfect network; returns the robots' commands."""
-    inbox: dict[int, deque[core.Event]] = {r: deque() for r in cores}
-    commands: dict[int, np.ndarray] = {}
-    alive = tuple(sorted(cores))
-
-    def apply(rid: int, effects: list[core.Effect]) -> None:
-        for eff in effects:
-            if isinstance(eff, core.CommandOut):
-                commands[rid] = eff.u
-            elif isinstance(eff, core.Publish):
-                for j in nbrs[rid]:
-                    inbox[j].append(_event(k, rid, eff))
-
-    for r, c in cores.items():
-        apply(r, c.handle_many([core.ObsIn(k, obs.measured[r], obs.cov[r], obs.targets[r], alive),
-                                core.LinksIn(k, tuple(nbrs[r]))], now_ns=0))
-    while any(inbox.values()):
-        if batched:  # a random robot gets everything queued for it, in one call
-            r = rng.choice([q for q, box in inbox.items() if box])
-            batch = list(inbox[r])
-            inbox[r].clear()
-            apply(r, cores[r].handle_many(batch, now_ns=0))
-        else:  # one message at a time, oldest first, robots in turn
-            for r in sorted(inbox):
-                if inbox[r]:
-                    apply(r, cores[r].handle(inbox[r].popleft(), now_ns=0))
-    return commands
+    """One control step on a perfect network; returns the robots' commands (no deadline may fire)."""
+    first = {r: _obs(k, obs, r) for r in cores}
+    cmds, now = run_step(cores, k, first, dict(enumerate(nbrs)), rng=rng if batched else None)
+    assert now == 0, f"step {k}: a round deadline fired"
+    return {r: c.u for r, c in cmds.items()}
 
 
 def _run(steps: int, batched: bool, seed: int) -> list[dict[int, np.ndarray]]:
@@ -93,40 +67,10 @@ def test_batched_delivery_gives_the_same_commands_without_deadlines(seed: int) -
 
 
 def _lossy_step(cores: dict[int, core.AgentCore], obs: Observation, nbrs: list[list[int]],
-                lose: object) -> dict[int, core.CommandOut]:
-    """Step 0 on a network that loses the messages ``lose(sender, receiver, publish)`` says; when nothing is in
-    flight, the clock jumps to the earliest deadline and those robots get a Tick."""
-    inbox: dict[int, deque[core.Event]] = {r: deque() for r in cores}
-    wake: dict[int, int] = {}
-    commands: dict[int, core.CommandOut] = {}
-    now = 0
-    alive = tuple(sorted(cores))
-
-    def apply(rid: int, effects: list[core.Effect]) -> None:
-        for eff in effects:
-            if isinstance(eff, core.CommandOut):
-                commands[rid] = eff
-                wake.pop(rid, None)
-            elif isinstance(eff, core.WakeAt):
-                wake[rid] = eff.now_ns
-            elif isinstance(eff, core.Publish):
-                for j in nbrs[rid]:
-                    if not (callable(lose) and lose(rid, j, eff)):
-                        inbox[j].append(_event(0, rid, eff))
-
-    for r, c in cores.items():
-        apply(r, c.handle_many([core.ObsIn(0, obs.measured[r], obs.cov[r], obs.targets[r], alive),
-                                core.LinksIn(0, tuple(nbrs[r]))], now_ns=now))
-    while len(commands) < len(cores):
-        if any(inbox.values()):
-            for r in sorted(inbox):
-                if inbox[r]:
-                    apply(r, cores[r].handle(inbox[r].popleft(), now_ns=now))
-            continue
-        now = min(t for r, t in wake.items() if r not in commands)
-        for r in sorted(r for r, t in wake.items() if t <= now and r not in commands):
-            apply(r, cores[r].handle(core.Tick(now), now_ns=now))
-    return commands
+                lose: Lose | None) -> dict[int, core.CommandOut]:
+    """Step 0 on a network that loses the messages ``lose(sender, receiver, publish)`` says."""
+    first = {r: _obs(0, obs, r) for r in cores}
+    return run_step(cores, 0, first, dict(enumerate(nbrs)), lose=lose)[0]
 
 
 def test_a_lost_final_tree_message_does_not_hold_the_robot_for_the_whole_round_budget() -> None:
@@ -150,9 +94,23 @@ def test_a_lost_final_tree_message_does_not_hold_the_robot_for_the_whole_round_b
     def lose(sender: int, receiver: int, pub: core.Publish) -> bool:
         return sender == j and receiver == i and pub.kind == "tree" and pub.body.complete  # type: ignore[union-attr]
 
-    lossy = _lossy_step(swarm(), obs, nbrs, lose)
+    # without the channel closing rounds (real time): i notices from j's ADMM packet, at most a deadline or two
+    lossy = {r: c for r, c in _run_lossy(swarm(), obs, nbrs, lose, close_rounds=False).items()}
     assert cfg.tree_round_budget >= 20
     rounds_i = lossy[i].diag["tree_rounds"]
     assert rounds_i <= perfect[i].diag["tree_rounds"] + 2 < cfg.tree_round_budget
     assert lossy[i].diag["timeouts"] <= 2
     assert lossy[j].diag["tree_rounds"] == perfect[j].diag["tree_rounds"]
+    # with the channel closing rounds (lockstep simulation): the lost message is known lost, no deadline fires
+    closed = _run_lossy(swarm(), obs, nbrs, lose, close_rounds=True)
+    assert closed[i].diag["timeouts"] == 0 and closed[i].diag["rounds_closed_by_shell"] >= 1
+    assert closed[i].diag["tree_rounds"] <= perfect[i].diag["tree_rounds"] + 2
+
+
+def _run_lossy(cores: dict[int, core.AgentCore], obs: Observation, nbrs: list[list[int]], lose: Lose,
+               close_rounds: bool) -> dict[int, core.CommandOut]:
+    first = {r: _obs(0, obs, r) for r in cores}
+    if close_rounds:
+        return run_step(cores, 0, first, dict(enumerate(nbrs)), lose=lose)[0]
+    # the beacon round still closes by the shell (nothing is lost there); tree rounds only by the core
+    return run_step(cores, 0, first, dict(enumerate(nbrs)), lose=lose, close_rounds="beacon")[0]

@@ -28,7 +28,8 @@ COV = np.diag([0.003, 0.004]) * 0.05
 
 def _closed_loop(lossy: bool) -> tuple[float, float]:
     """(smallest true distance between the robots, robot 0's largest silent-neighbour count in a step)."""
-    cfg = dataclasses.replace(control_config(load_scenario("paper48")), obstacles=())
+    # remember a silent robot for the whole run (the default forgets it after cfg.silent_horizon_steps)
+    cfg = dataclasses.replace(control_config(load_scenario("paper48")), obstacles=(), silent_horizon_steps=STEPS)
     cov = COV
     cores = {r: core.AgentCore(r, 0, 2, cfg, "dec-lct",
                                timing=core.AgentTiming(round_timeout_ns=1_000_000)) for r in (0, 1)}
@@ -37,7 +38,7 @@ def _closed_loop(lossy: bool) -> tuple[float, float]:
     now = 0
     for k in range(STEPS):
         inbox: dict[int, list[core.Event]] = {
-            r: [core.ObsIn(k, x[r].copy(), cov, TARGETS[r], (0, 1)), core.LinksIn(k, (1 - r,))] for r in (0, 1)}
+            r: [core.ObsIn(k, x[r].copy(), cov, TARGETS[r])] for r in (0, 1)}
         cmds: dict[int, core.CommandOut] = {}
         while len(cmds) < 2:
             if not any(inbox.values()):  # nothing in flight: let the round deadlines pass

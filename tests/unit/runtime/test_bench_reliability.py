@@ -67,7 +67,7 @@ def test_bench_reliability_tiny_table_comes_from_the_summaries(tmp_path: Path, c
         assert s["bad_messages_by_reason"] == {}
     assert rows["none"]["dropped by fault layer"] == "0" and rows["none"]["deadline steps"] == "0"
     assert int(rows["drop30"]["dropped by fault layer"]) > 0 and summaries["drop30"]["faults"]["drop"] == 0.3
-    assert int(rows["partition"]["dropped by fault layer"]) > 0 and summaries["partition"]["agent_hosts"] == 2
+    assert int(rows["partition"]["dropped by fault layer"]) > 0 and summaries["partition"]["agent_hosts"] == 1
     assert rows["kill"]["robots killed"] == "1" and rows["kill"]["peer losses seen"] == "1"
     assert summaries["kill"]["killed_robots"] == [ROBOTS // 2] and summaries["kill"]["kills"] == [[ROBOTS // 2, 6]]
     assert rows["none"]["robots killed"] == "0"

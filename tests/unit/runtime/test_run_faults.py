@@ -19,7 +19,6 @@ from swarm_agents.runtime.run import (
     RunError,
     RunOptions,
     agent_drops_by_reason,
-    host_layout,
     load,
     make_cores,
     run_memory,
@@ -29,7 +28,6 @@ from swarm_agents.runtime.vclock import run_virtual
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import Sample
-from transport.fault import FaultPlan, Partition
 from transport.memory import MemoryBus, MemoryTransport
 
 NS = "swarm/run-faults"
@@ -66,14 +64,6 @@ def test_agent_counters_sum_the_latest_per_reason_value_of_each_robot() -> None:
     assert c["host_drop_not_msgpack"] == 4 and c["host_drop_too_large"] == 1
 
 
-def test_host_layout_puts_each_partition_side_on_its_own_host() -> None:
-    assert host_layout(4, FaultPlan()) == [([0, 1, 2, 3], None)]
-    plan = FaultPlan(partitions=(Partition.parse("0,2|1@5-9"),))
-    assert host_layout(4, plan) == [([0, 2], 0), ([1], 1), ([3], 3)]  # 3 is in no group: a host of its own
-    two = FaultPlan(partitions=(Partition.parse("0,1|2,3@0-5"), Partition.parse("0,2|1,3@5-9")))
-    assert [rids for rids, _ in host_layout(4, two)] == [[0], [1], [2], [3]]
-
-
 @pytest.mark.parametrize(("changes", "match"), [
     ({"kills": ((8, 1),)}, "no robot 8"), ({"kills": ((1, 99),)}, "step must lie"),
     ({"partitions": ("0|9@1-2",)}, "do not exist"), ({"partitions": ("0,1@x",)}, "fault options"),
@@ -92,7 +82,7 @@ def test_a_killed_robot_is_frozen_and_lost_and_a_partition_drops_across_the_cut(
     assert not np.array_equal(truth[7][2], truth[3][2])  # the others move on
     p = run_memory(RunOptions(scenario="small8", steps=8, out=tmp_path / "p", progress=False,
                               partitions=("0,1,2,3|4,5,6,7@2-5",)))
-    assert p["steps_completed"] == 8 and p["agent_hosts"] == 2 and p["messages_dropped_by_fault"] > 0
+    assert p["steps_completed"] == 8 and p["agent_hosts"] == 1 and p["messages_dropped_by_fault"] > 0
     assert p["faults"]["partitions"] == ["0,1,2,3|4,5,6,7@2-5"]
     assert json.loads((tmp_path / "p" / "summary.json").read_text())["bad_messages_by_reason"] == {}
 
@@ -104,9 +94,8 @@ def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked
         steps: list[int] = []
 
         async def give(step: int) -> None:
-            obs = wire.Observation(0, step, np.zeros(2), np.eye(2) * 1e-3, np.ones(2), 8, tuple(range(8)))
+            obs = wire.Observation(0, step, np.zeros(2), np.eye(2) * 1e-3, np.ones(2), 8)
             host._route("obs", Sample(keyexpr.obs(NS, 0), codec.encode(obs)))
-            host._route("links", Sample(keyexpr.links(NS, 0), codec.encode(wire.Links(0, step, (1,)))))
             await host._flush()
             state = host.cores[0].s
             steps.append(-1 if state is None else state.step)
@@ -115,13 +104,13 @@ def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked
         await asyncio.sleep(0.5)
         await give(10)  # far ahead while the robot is being fed: dropped (a spoofed future step)
         await asyncio.sleep(2.5)  # nothing for 2.5 s: the robot was cut off
-        await give(10)  # the sim's current step: the robot jumps there (obs and links)
+        await give(10)  # the sim's current step: the robot jumps there
         await give(3)  # never back
         return steps, host.drops.by_reason["stale_step"], host.stats.resyncs
 
     steps, stale, resyncs = run_virtual(go())
     assert steps == [0, 0, 10, 10]
-    assert stale == 2 + 2 and resyncs == 1  # obs + links of step 10 early, then of step 3
+    assert stale == 1 + 1 and resyncs == 1  # the obs of step 10 early, then of step 3
 
 
 def test_a_lossy_in_memory_run_is_reproducible(tmp_path: Path) -> None:
@@ -177,4 +166,4 @@ def test_an_agent_host_failing_at_shutdown_is_reported_not_swallowed(
     summary = run_memory(RunOptions(scenario="small8", steps=3, out=out, progress=False, transport="memory"))
     assert summary["steps_completed"] == 3
     err = capsys.readouterr().err
-    assert "agent host 0 (robots 0..7) failed at shutdown: RuntimeError: injected failure on the way out" in err
+    assert "agent host (robots 0..7) failed at shutdown: RuntimeError: injected failure on the way out" in err

@@ -25,10 +25,11 @@ from transport.messages import (
     Command,
     Control,
     InvalidMessage,
-    Links,
     Message,
     NodeRecord,
     Observation,
+    Pose,
+    Radio,
     StepTelemetry,
     TreeMsg,
     from_wire_mat,
@@ -118,8 +119,9 @@ admm_messages = st.builds(
 hot_messages: st.SearchStrategy[Message] = st.one_of(tree_messages, admm_messages)
 """The message kinds with a decoding fast path."""
 messages: st.SearchStrategy[Message] = st.one_of(
-    st.builds(Observation, ids, steps, vec2, covariances(), vec2, st.integers(1, MAX_ROBOTS), id_lists()),
-    st.builds(Links, ids, steps, id_lists()),
+    st.builds(Observation, ids, steps, vec2, covariances(), vec2, st.integers(1, MAX_ROBOTS)),
+    st.builds(Pose, ids, steps, vec2, covariances()),
+    st.builds(Radio, steps, id_lists(), edges),
     st.builds(Beacon, ids, steps, vec2, covariances(), vec2, small_ids, edges),
     tree_messages,
     admm_messages,
@@ -171,7 +173,8 @@ def test_every_message_round_trips_bit_exactly(msg: Message) -> None:
 def test_every_message_type_is_covered_by_the_strategy() -> None:
     assert set(MESSAGE_TYPES) == {
         "obs",
-        "links",
+        "pose",
+        "radio",
         "beacon",
         "tree",
         "admm",
@@ -192,9 +195,10 @@ def test_float64_values_survive_exactly() -> None:
 
 
 def test_decoded_arrays_have_documented_types_and_shapes() -> None:
-    obs = decode(encode(Observation(1, 2, [1, 2], [[1, 0], [0, 1]], [3, 4], 3, [0, 1])), Observation)
+    obs = decode(encode(Observation(1, 2, [1, 2], [[1, 0], [0, 1]], [3, 4], 3)), Observation)
     assert obs.x_hat.shape == (2,) and obs.cov.shape == (2, 2) and obs.x_hat.dtype == np.float64
-    assert obs.alive == (0, 1)
+    radio = decode(encode(Radio(2, [0, 1], [(0, 1)])), Radio)
+    assert radio.alive == (0, 1) and radio.links == ((0, 1),)
     admm = decode(encode(AdmmMsg(1, 2, 3, [0, 0], {4: [1, 2]})), AdmmMsg)
     assert list(admm.copies) == [4] and admm.copies[4].tolist() == [1.0, 2.0] and dict(admm.aux) == {}
     tel = decode(encode(StepTelemetry(0, np.zeros((3, 2)), np.zeros((3, 2)), [0, 0, 1], [(0, 1)], np.ones((3, 2)))))
@@ -301,8 +305,12 @@ def test_every_decoder_path_with_context_only_ever_raises_decode_error(msg: Mess
 
 
 def _obs_wire() -> dict[str, Any]:
-    msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4, [0, 1, 2, 3])
-    return {"type": "obs", "v": 1, **msg.to_wire()}
+    msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4)
+    return {"type": "obs", "v": 2, **msg.to_wire()}
+
+
+def _radio_wire() -> dict[str, Any]:
+    return {"type": "radio", "v": 2, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
 
 
 def _set(field: str, value: object) -> Callable[[dict[str, Any]], None]:
@@ -344,15 +352,12 @@ def _delete(field: str) -> Callable[[dict[str, Any]], None]:
         (_set("rid", -1), "out_of_range"),
         (_set("step", 2**64 - 1), "out_of_range"),
         (_set("n_robots", 0), "out_of_range"),
-        (_set("alive", [0, 1, 1]), "duplicate_id"),
-        (_set("alive", list(range(MAX_ROBOTS + 1))), "out_of_range"),
-        (_set("alive", list(range(70_000))), "not_msgpack"),
-        (_set("alive", "0,1"), "bad_type"),
         (_set("x_hat", b"\x00" * 16), "bad_type"),
         (_delete("target"), "missing_field"),
         (_set("extra", 1), "unknown_field"),
-        (_set("v", 2), "bad_version"),
-        (_set("v", "1"), "bad_version"),
+        (_set("v", 1), "bad_version"),
+        (_set("v", 3), "bad_version"),
+        (_set("v", "2"), "bad_version"),
         (_set("v", True), "bad_version"),
         (_delete("v"), "bad_version"),
         (_set("type", "teleport"), "unknown_type"),
@@ -361,6 +366,24 @@ def _delete(field: str) -> Callable[[dict[str, Any]], None]:
 )
 def test_specific_defects_are_rejected_with_their_reason(mutate: Callable[[dict[str, Any]], None], reason: str) -> None:
     wire = _obs_wire()
+    mutate(wire)
+    assert _decode_or_reason(msgpack.packb(wire, use_bin_type=True)) == reason
+
+
+@pytest.mark.parametrize(
+    ("mutate", "reason"),
+    [
+        (_set("alive", [0, 1, 1]), "duplicate_id"),
+        (_set("alive", list(range(MAX_ROBOTS + 1))), "out_of_range"),
+        (_set("alive", list(range(70_000))), "not_msgpack"),
+        (_set("alive", "0,1"), "bad_type"),
+        (_set("links", [[0, 0]]), "out_of_range"),
+        (_set("links", [[0, 1, 2]]), "bad_shape"),
+        (_delete("links"), "missing_field"),
+    ],
+)
+def test_radio_defects_are_rejected_with_their_reason(mutate: Callable[[dict[str, Any]], None], reason: str) -> None:
+    wire = _radio_wire()
     mutate(wire)
     assert _decode_or_reason(msgpack.packb(wire, use_bin_type=True)) == reason
 
@@ -382,8 +405,8 @@ def test_envelope_defects_are_rejected(payload: bytes, reason: str) -> None:
 
 
 def test_context_checks_sender_step_type_and_size() -> None:
-    payload = encode(Links(rid=4, step=20, neighbors=(1, 2)))
-    assert decode(payload, Links, key_rid=4, step_window=(20, 20)).rid == 4
+    payload = encode(Pose(rid=4, step=20, x_hat=(1.0, 2.0), cov=((1.0, 0.0), (0.0, 1.0))))
+    assert decode(payload, Pose, key_rid=4, step_window=(20, 20)).rid == 4
     assert _decode_or_reason(payload, key_rid=5) == "sender_mismatch"
     assert _decode_or_reason(payload, step_window=(21, 30)) == "stale_step"
     assert _decode_or_reason(payload, step_window=(0, 19)) == "stale_step"
@@ -406,7 +429,9 @@ def test_context_checks_sender_step_type_and_size() -> None:
         (lambda: TreeMsg(1, 0, 0, (), (), 1), "bad_type"),  # type: ignore[arg-type]
         (lambda: Beacon(1, 0, [0, 0], np.eye(2), [0, 0], 0, [(3, 3)]), "out_of_range"),
         (lambda: Beacon(1, 0, [0, 0], np.eye(2), [0, 0], 0, [(1, 2, 3)]), "bad_shape"),
-        (lambda: Links(1, 0, [2, 3, 2]), "duplicate_id"),
+        (lambda: Radio(0, [2, 3, 2], []), "duplicate_id"),
+        (lambda: Pose(1, 0, [0, float("nan")], np.eye(2)), "not_finite"),
+        (lambda: Pose(1, 0, [0, 0], [[1.0, 2.0], [2.0, 1.0]]), "not_psd"),
         (lambda: AdmmMsg(1, 0, 0, [0, 0], {2: [0, float("inf")]}), "not_finite"),
         (lambda: AdmmMsg(1, 0, 0, [0, 0], {-2: [0, 0]}), "out_of_range"),
         (lambda: AdmmMsg(1, 0, 0, np.zeros(3), {}), "bad_shape"),
@@ -447,7 +472,7 @@ def test_constructors_reject_invalid_fields(build: Callable[[], object], reason:
 def test_messages_are_immutable_and_compare_by_value() -> None:
     a = Command(1, 2, [0.5, 0.5], [1.0, 1.0], {"k": 1})
     b = Command(1, 2, np.array([0.5, 0.5]), (1.0, 1.0), {"k": 1})
-    assert a == b and a != Command(1, 2, [0.5, 0.6], [1.0, 1.0], {"k": 1}) and a != Links(1, 2, ())
+    assert a == b and a != Command(1, 2, [0.5, 0.6], [1.0, 1.0], {"k": 1}) and a != Radio(2, (), ())
     with pytest.raises(AttributeError):
         a.rid = 3  # type: ignore[misc]
     with pytest.raises(ValueError):
@@ -468,7 +493,7 @@ def test_encode_refuses_oversized_messages() -> None:
 
 
 def test_peek_step_reads_only_the_step() -> None:
-    assert peek_step(encode(Links(1, 42, ()))) == 42
+    assert peek_step(encode(Radio(42, (), ()))) == 42
     assert peek_step(encode(Control("start"))) is None
     assert peek_step(b"\xc1") is None
     assert peek_step(msgpack.packb({"step": True})) is None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import random
 
+import numpy as np
 import pytest
 
 from transport import codec
@@ -13,7 +14,7 @@ from transport import keyexpr as kx
 from transport.base import QoS
 from transport.fault import Decision, FaultDecider, FaultPlan, FaultyTransport, Partition
 from transport.memory import MemoryBus, MemoryTransport
-from transport.messages import Control, Links
+from transport.messages import Control, Pose
 from transport.testing import await_route, receive, wait_until
 
 NS = "swarm/run-fault"
@@ -62,6 +63,11 @@ def test_bad_partition_specs_are_rejected(spec: str) -> None:
     with pytest.raises(ValueError):
         Partition.parse(spec)
 
+
+
+def _msg(rid: int, step: int) -> Pose:
+    """A small valid message naming a sender and a step."""
+    return Pose(rid, step, np.zeros(2), np.eye(2))
 
 def test_plan_travels_as_a_control_body() -> None:
     plan = FaultPlan(
@@ -162,11 +168,11 @@ async def test_set_plan_and_applies_to_at_run_time() -> None:
         cmds = await receiver.subscribe(kx.all_cmds(NS))
 
         async def send(step: int) -> None:
-            await sender.publish(kx.beacon(NS, 0), codec.encode(Links(0, step, ())), QoS.PROTOCOL)
-            await sender.publish(kx.cmd(NS, 0), codec.encode(Links(0, step, ())), QoS.PROTOCOL)
+            await sender.publish(kx.beacon(NS, 0), codec.encode(_msg(0, step)), QoS.PROTOCOL)
+            await sender.publish(kx.cmd(NS, 0), codec.encode(_msg(0, step)), QoS.PROTOCOL)
 
         await send(0)
-        assert codec.decode((await receive(beacons)).payload, Links).step == 0
+        assert codec.decode((await receive(beacons)).payload, Pose).step == 0
         receiver.set_plan(FaultPlan(partitions=(Partition.parse("0|2"),)))
         assert receiver.plan.partitions
         await send(1)
@@ -174,8 +180,8 @@ async def test_set_plan_and_applies_to_at_run_time() -> None:
         await wait_until(lambda: receiver.stats.dropped_by_fault == 2)  # the plan applies when a sample is received
         receiver.set_plan(FaultPlan())
         await send(3)
-        assert codec.decode((await receive(beacons)).payload, Links).step == 3
-        assert [codec.decode((await receive(cmds)).payload, Links).step for _ in range(4)] == [0, 1, 2, 3]
+        assert codec.decode((await receive(beacons)).payload, Pose).step == 3
+        assert [codec.decode((await receive(cmds)).payload, Pose).step for _ in range(4)] == [0, 1, 2, 3]
         assert receiver.stats.dropped_by_fault == 2
         assert beacons.get_nowait() is None
     finally:
@@ -217,11 +223,11 @@ async def test_one_seed_drops_the_same_messages_in_every_namespace() -> None:
                                    namespace=ns if scoped else None, applies_to=kx.is_agent_to_agent)
         sub = await receiver.subscribe(kx.all_admm(ns))
         for i in range(200):
-            await sender.publish(kx.admm(ns, i % 4), codec.encode(Links(i % 4, i // 4, ())), QoS.PROTOCOL)
+            await sender.publish(kx.admm(ns, i % 4), codec.encode(_msg(i % 4, i // 4)), QoS.PROTOCOL)
         await wait_until(lambda: receiver.stats.dropped_by_fault + len(sub) == 200)  # the pump ran
         got = []
         while (s := sub.get_nowait()) is not None:
-            msg = codec.decode(s.payload, Links)
+            msg = codec.decode(s.payload, Pose)
             got.append(msg.step * 4 + msg.rid)
         await sender.close()
         await receiver.close()

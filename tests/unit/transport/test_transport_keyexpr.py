@@ -18,7 +18,7 @@ NS = "swarm/run-0000abcd"
 
 def test_builders_spell_the_documented_keys() -> None:
     assert kx.obs(NS, 3) == "swarm/run-0000abcd/sim/obs/3"
-    assert kx.links(NS, 3) == "swarm/run-0000abcd/sim/links/3"
+    assert kx.radio(NS) == "swarm/run-0000abcd/sim/radio"
     assert kx.beacon(NS, 12) == "swarm/run-0000abcd/agent/12/beacon"
     assert kx.tree(NS, 0) == "swarm/run-0000abcd/agent/0/tree"
     assert kx.admm(NS, 7) == "swarm/run-0000abcd/agent/7/admm"
@@ -36,7 +36,6 @@ def test_wildcards_spell_the_documented_expressions() -> None:
     assert kx.all_trees(NS) == "swarm/run-0000abcd/agent/*/tree"
     assert kx.all_admm(NS) == "swarm/run-0000abcd/agent/*/admm"
     assert kx.all_obs(NS) == "swarm/run-0000abcd/sim/obs/*"
-    assert kx.all_links(NS) == "swarm/run-0000abcd/sim/links/*"
     assert kx.all_alive(NS) == "swarm/run-0000abcd/alive/*"
     assert kx.all_agent_telemetry(NS) == "swarm/run-0000abcd/telemetry/agent/*"
     assert kx.all_telemetry(NS) == "swarm/run-0000abcd/telemetry/**"
@@ -69,7 +68,6 @@ def test_bad_ctl_names_are_rejected(what: str) -> None:
     ("build", "kind"),
     [
         (kx.obs, "obs"),
-        (kx.links, "links"),
         (kx.beacon, "beacon"),
         (kx.tree, "tree"),
         (kx.admm, "admm"),
@@ -109,7 +107,8 @@ def test_sender_and_peer_traffic_classification() -> None:
     assert kx.sender_rid(kx.obs(NS, 4)) is None
     assert kx.sender_rid(kx.telemetry_step(NS)) is None
     assert all(kx.is_agent_to_agent(f(NS, 2)) for f in (kx.beacon, kx.tree, kx.admm))
-    assert not any(kx.is_agent_to_agent(f(NS, 2)) for f in (kx.cmd, kx.obs, kx.links, kx.alive))
+    assert not any(kx.is_agent_to_agent(f(NS, 2)) for f in (kx.cmd, kx.obs, kx.alive))
+    assert not kx.is_agent_to_agent(kx.radio(NS))
     assert not kx.is_agent_to_agent(kx.telemetry_step(NS))
 
 

@@ -1,0 +1,246 @@
+"""The channel: which of the peer messages a process received reach which of its robots, and when a round is over.
+
+On a real robot the radio is the channel: whatever arrives came over the air, and rounds end on the robot's
+slot clock. In simulation the radio is the sim's model, and this module is where it acts. It lives in each agent
+host's delivery layer (docs/architecture.md, "The channel"), never in a core:
+
+- **Radio.** The sim publishes the radio of each step on ``<ns>/sim/radio`` (the live robots and their links,
+  from true positions). A peer message of step k from robot j reaches local robot i only if (i, j) is a link
+  of step k. Messages of a step whose radio has not arrived yet wait for it. Without a radio (``use_radio``
+  False: real robots) every message is delivered.
+- **Faults**, per receiver: every copy a robot would receive gets its own seeded draw
+  (:meth:`transport.fault.FaultDecider.decide_identity`) named by (kind, sender, receiver, step, round, copy
+  number), so a broadcast can reach one neighbour and miss another, the same in memory as over Zenoh and
+  whether the robots share a process or not. Drops and partitions are recorded; delays and duplicates are
+  scheduled on the event loop.
+- **Round closing** (lockstep simulation, ``close_rounds``). The channel knows what it dropped and what it still
+  holds, so it can tell a robot's shell that a round is over: the beacon round of step k once every radio
+  neighbour's beacon of step k was delivered or all its copies dropped; a tree or C-ADMM round once every
+  sender the robot still waits for had that round's message dropped. A fault-free lockstep run therefore never
+  waits on a timer, and one with faults waits only for messages still on their way.
+
+Kept out: decoding (the host decodes each sample once), the cores, any clock but the loop's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from swarm_agents.core.agent import Awaiting
+from transport.fault import FaultDecider, FaultPlan
+
+PeerKind = Literal["beacon", "tree", "admm"]
+_KEEP_STEPS = 4  # radio models and per-message records are kept this many steps behind the newest radio
+
+
+@dataclass
+class ChannelStats:
+    """Counters of one host's channel, over every local receiver."""
+
+    offered: int = 0
+    """(copy, receiver) pairs considered: a copy counts once per local robot it could reach."""
+    out_of_range: int = 0
+    """Pairs not delivered because the radio had no link between sender and receiver at that step."""
+    fault_dropped: int = 0
+    """Pairs dropped by the fault plan (drop probability or partition)."""
+    delayed: int = 0
+    duplicated: int = 0
+    delivered: int = 0
+    rounds_closed: int = 0
+    held_for_radio: int = 0
+    too_old: int = 0
+    """Copies of a step more than ``_KEEP_STEPS`` behind the newest step reached: discarded."""
+    by_receiver_dropped: dict[int, int] = field(default_factory=lambda: defaultdict(int))
+    by_receiver_offered: dict[int, int] = field(default_factory=lambda: defaultdict(int))
+
+
+@dataclass(frozen=True)
+class _Radio:
+    nbrs: dict[int, frozenset[int]]
+    """Each robot's radio neighbours at the step (the live robots only: a dead robot's radio is off)."""
+
+
+class Channel:
+    """The delivery layer of one agent host (see the module docstring).
+
+    ``deliver(receiver, event)`` hands an event to the host (now or, for a delayed copy, later from a loop
+    timer); ``beacon_copies``: how many copies of each beacon a robot sends (the beacon round waits for one of
+    them, or for all of them to be dropped). ``liveliness(rid, up)``: called when a robot's radio goes off
+    (it died: the sim froze it) or comes back, at the step boundary of the radio that says so; in lockstep
+    simulation this times a death the same way in memory and over Zenoh (a liveliness token's loss is seen a
+    grace period later, at a moment that depends on the machine)."""
+
+    def __init__(self, plan: FaultPlan, seed: int, deliver: Callable[[int, object], None], *, use_radio: bool,
+                 close_rounds: bool, beacon_copies: int,
+                 liveliness: Callable[[int, bool], None] | None = None) -> None:
+        self.decider = FaultDecider(plan, seed)
+        self._deliver = deliver
+        self.use_radio = use_radio
+        self.close_rounds = close_rounds and use_radio
+        self.beacon_copies = beacon_copies
+        self.stats = ChannelStats()
+        self._liveliness = liveliness
+        self._alive: frozenset[int] | None = None
+        self._radio: dict[int, _Radio] = {}
+        self._held: dict[int, list[tuple[PeerKind, int, int, int, object, frozenset[int]]]] = defaultdict(list)
+        # step -> (receiver, kind, sender, round) -> [copies seen, dropped, in flight, delivered]
+        self._copies: dict[int, dict[tuple[int, str, int, int], list[int]]] = defaultdict(dict)
+        self._drops_at: dict[int, set[int]] = defaultdict(set)  # step -> receivers with a dropped copy
+        self._newest = -1
+
+    # ------------------------------------------------------------------------------------------- plan
+    @property
+    def plan(self) -> FaultPlan:
+        return self.decider.plan
+
+    def set_plan(self, plan: FaultPlan) -> None:
+        """Change the fault plan for the copies offered from now on (``<ns>/ctl/faults``)."""
+        self.decider.set_plan(plan)
+
+    # ------------------------------------------------------------------------------------------ radio
+    def radio_known(self, step: int) -> bool:
+        return not self.use_radio or step in self._radio
+
+    def on_radio(self, step: int, alive: Iterable[int], links: Iterable[tuple[int, int]]) -> None:
+        """The sim's radio of ``step``; releases the messages that waited for it. A repeat is ignored."""
+        if not self.use_radio or step in self._radio:
+            return
+        live = frozenset(alive)
+        if self._liveliness is not None and step == max(self._radio, default=-1) + 1 and self._alive is not None:
+            for rid in sorted(self._alive - live):
+                self._liveliness(rid, False)
+            for rid in sorted(live - self._alive):
+                self._liveliness(rid, True)
+        if step >= max(self._radio, default=-1):
+            self._alive = live
+        nbrs: dict[int, set[int]] = defaultdict(set)
+        for i, j in links:
+            if i not in live or j not in live:
+                continue
+            nbrs[i].add(j)
+            nbrs[j].add(i)
+        self._radio[step] = _Radio({r: frozenset(v) for r, v in nbrs.items() if r in live})
+        self.advance(step)
+        for item in self._held.pop(step, []):
+            self._offer(*item)
+
+    def neighbours(self, receiver: int, step: int) -> frozenset[int] | None:
+        """The robots the radio links to ``receiver`` at ``step`` (None: no radio for that step yet)."""
+        radio = self._radio.get(step)
+        if radio is None:
+            return None
+        return radio.nbrs.get(receiver, frozenset())
+
+    def advance(self, step: int) -> None:
+        """A trusted step was reached (a radio of the sim's, a measurement a local robot took): keep the records
+        of the newest ``_KEEP_STEPS`` steps only, so a long run holds no growing state. Peer messages never move
+        this: a stray message of a far step must not make the channel forget the current ones."""
+        if step <= self._newest:
+            return
+        self._newest = step
+        below = step - _KEEP_STEPS
+        for table in (self._radio, self._held, self._copies, self._drops_at):
+            for k in [k for k in table if k < below]:
+                del table[k]
+
+    # --------------------------------------------------------------------------------------- delivery
+    def offer(self, kind: PeerKind, sender: int, step: int, rnd: int, event: object,
+              receivers: frozenset[int]) -> None:
+        """One received copy of ``sender``'s ``kind`` message of ``step``, round ``rnd``, for the local robots
+        ``receivers`` (the sender itself is skipped)."""
+        rcv = receivers
+        if step < self._newest - _KEEP_STEPS:
+            self.stats.too_old += 1
+            return  # far too old for anyone here
+        if self.use_radio and step not in self._radio:
+            self.stats.held_for_radio += 1
+            self._held[step].append((kind, sender, step, rnd, event, rcv))
+            return
+        self._offer(kind, sender, step, rnd, event, rcv)
+
+    def _offer(self, kind: PeerKind, sender: int, step: int, rnd: int, event: object,
+               receivers: frozenset[int]) -> None:
+        if self.use_radio:
+            linked = self._radio[step].nbrs.get(sender, frozenset())
+            reach = sorted(linked & receivers)
+            self.stats.out_of_range += len(receivers) - len(reach) - (sender in receivers)
+        else:
+            reach = sorted(r for r in receivers if r != sender)
+        noop = self.decider.plan.is_noop
+        self.stats.offered += len(reach)
+        if noop and kind != "beacon":  # nothing can be lost: no records needed to close its rounds
+            self.stats.delivered += len(reach)
+            for r in reach:
+                self.stats.by_receiver_offered[r] += 1
+                self._deliver(r, event)
+            return
+        table = self._copies[step]
+        for r in reach:
+            slot = (r, kind, sender, rnd)
+            rec = table.get(slot)
+            if rec is None:
+                rec = table[slot] = [0, 0, 0, 0]
+            n = rec[0]
+            rec[0] = n + 1
+            self.stats.by_receiver_offered[r] += 1
+            if noop:
+                rec[3] = 1
+                self.stats.delivered += 1
+                self._deliver(r, event)
+                continue
+            d = self.decider.decide_identity(f"{kind}\x00{sender}\x00{r}\x00{step}\x00{rnd}\x00{n}", sender, r, step)
+            if d.drop:
+                rec[1] += 1
+                self._drops_at[step].add(r)
+                self.stats.fault_dropped += 1
+                self.stats.by_receiver_dropped[r] += 1
+                continue
+            self.stats.duplicated += len(d.delays_s) - 1
+            for delay in d.delays_s:
+                if delay <= 0.0:
+                    rec[3] = 1
+                    self.stats.delivered += 1
+                    self._deliver(r, event)
+                else:
+                    self.stats.delayed += 1
+                    rec[2] += 1
+                    asyncio.get_running_loop().call_later(delay, self._arrive, r, rec, event)
+
+    def _arrive(self, receiver: int, rec: list[int], event: object) -> None:
+        rec[2] -= 1
+        rec[3] = 1
+        self.stats.delivered += 1
+        self._deliver(receiver, event)
+
+    # ---------------------------------------------------------------------------------- round closing
+    def had_drops(self, receiver: int, step: int) -> bool:
+        """Did the channel drop a copy of ``step`` for ``receiver`` (only then can it close a tree or C-ADMM
+        round: without a drop, the robot closes it itself when everything it waits for arrived)?"""
+        return receiver in self._drops_at.get(step, ())
+
+    def round_over(self, receiver: int, a: Awaiting) -> bool:
+        """Will the channel deliver nothing more of round ``a`` to ``receiver`` (lockstep simulation only)?"""
+        if not self.close_rounds:
+            return False
+        if a.phase == "beacon":
+            nbrs = self.neighbours(receiver, a.step)
+            if nbrs is None:
+                return False
+            table = self._copies.get(a.step, {})
+            for j in nbrs:
+                rec = table.get((receiver, "beacon", j, 0))
+                if rec is None or (not rec[3] and rec[1] < self.beacon_copies):
+                    return False
+            return True
+        if a.missing is None:
+            return False
+        table = self._copies.get(a.step, {})
+        for j in a.missing:
+            rec = table.get((receiver, a.phase, j, a.round))
+            if rec is None or rec[1] == 0 or rec[2] > 0 or rec[3]:
+                return False
+        return True

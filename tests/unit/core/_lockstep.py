@@ -1,0 +1,107 @@
+"""A minimal lockstep shell for core tests: delivers what robots publish to their radio neighbours and closes
+rounds the way the runtime's channel does (swarm_agents/runtime/channel.py), without any transport.
+
+A beacon round of robot i closes once every radio neighbour of i has published its beacon (delivered or lost);
+a tree or C-ADMM round once every sender i still waits for had that round's message lost. When nothing is in
+flight and nothing can be closed, the clock jumps to the earliest deadline and those robots get a Tick.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from typing import Literal
+
+from swarm_agents.core import agent as core
+
+Lose = Callable[[int, int, core.Publish], bool]
+
+
+def event_of(step: int, sender: int, pub: core.Publish) -> core.Event:
+    """The event a receiver gets for ``sender``'s publication ``pub`` of ``step``."""
+    body = pub.body
+    if isinstance(body, core.BeaconOut):
+        return core.BeaconIn(sender, step, body.x_hat, body.cov, body.u_nom, body.group, body.tree_edges)
+    if pub.kind == "tree":
+        return core.TreeIn(step, body)  # type: ignore[arg-type]
+    return core.AdmmIn(step, body)  # type: ignore[arg-type]
+
+
+def _round_of(pub: core.Publish) -> int:
+    return 0 if isinstance(pub.body, core.BeaconOut) else int(pub.body.round)  # type: ignore[union-attr]
+
+
+def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Sequence[core.Event]],
+             nbrs: Mapping[int, Sequence[int]], *, lose: Lose | None = None, rng: random.Random | None = None,
+             now_ns: int = 0, close_rounds: bool | Literal["beacon"] = True) -> tuple[dict[int, core.CommandOut], int]:
+    """Run step ``k``: robot r first gets ``first[r]`` (its observation, liveliness events), then the messages
+    of its neighbours ``nbrs[r]`` minus what ``lose(sender, receiver, publish)`` drops. With ``rng`` a random
+    robot gets everything queued for it at once (batched delivery), else robots take one message each in turn.
+    ``close_rounds``: close every round the way the channel does (True), only beacon rounds ("beacon"), or
+    none (False: every round ends by the core itself or its deadline). Returns the commands and the clock at
+    the end."""
+    inbox: dict[int, deque[core.Event]] = {r: deque() for r in cores}
+    wake: dict[int, int] = {}
+    commands: dict[int, core.CommandOut] = {}
+    beacons_out: set[int] = set()
+    lost: set[tuple[int, str, int, int]] = set()  # (receiver, kind, sender, round)
+    closed: set[tuple[int, str, int]] = set()
+    now = now_ns
+
+    def apply(rid: int, effects: list[core.Effect]) -> None:
+        for eff in effects:
+            if isinstance(eff, core.CommandOut):
+                commands[rid] = eff
+                wake.pop(rid, None)
+            elif isinstance(eff, core.WakeAt):
+                wake[rid] = eff.now_ns
+            elif isinstance(eff, core.Publish):
+                if isinstance(eff.body, core.BeaconOut):
+                    beacons_out.add(rid)
+                for j in nbrs[rid]:
+                    if j not in cores:
+                        continue
+                    if lose is not None and lose(rid, j, eff):
+                        lost.add((j, eff.kind, rid, _round_of(eff)))
+                    else:
+                        inbox[j].append(event_of(k, rid, eff))
+
+    for r in sorted(cores):
+        apply(r, cores[r].handle_many(list(first.get(r, ())), now_ns=now))
+    while len(commands) < len(cores):
+        if any(inbox.values()):
+            if rng is not None:
+                r = rng.choice([q for q, box in inbox.items() if box])
+                batch = list(inbox[r])
+                inbox[r].clear()
+                apply(r, cores[r].handle_many(batch, now_ns=now))
+            else:
+                for r in sorted(inbox):
+                    if inbox[r]:
+                        apply(r, cores[r].handle(inbox[r].popleft(), now_ns=now))
+            continue
+        closers: list[tuple[int, core.Awaiting]] = []
+        for r in sorted(cores):
+            a = cores[r].awaiting() if close_rounds else None
+            if a is None or (r, a.phase, a.round) in closed:
+                continue
+            if a.phase != "beacon" and close_rounds == "beacon":
+                continue
+            if a.phase == "beacon":
+                ready = all(j in beacons_out for j in nbrs[r] if j in cores)
+            else:
+                ready = a.missing is not None and all((r, a.phase, j, a.round) in lost for j in a.missing)
+            if ready:
+                closers.append((r, a))
+        if closers:
+            for r, a in closers:
+                closed.add((r, a.phase, a.round))
+                apply(r, cores[r].handle(core.RoundClosed(a.step, a.phase, a.round), now_ns=now))
+            continue
+        pending = [t for r, t in wake.items() if r not in commands]
+        assert pending, f"step {k}: robots {sorted(set(cores) - set(commands))} wait for nothing"
+        now = min(pending)
+        for r in sorted(r for r, t in wake.items() if t <= now and r not in commands):
+            apply(r, cores[r].handle(core.Tick(now), now_ns=now))
+    return commands, now
