@@ -405,8 +405,8 @@ class AgentCore:
         return x, c, u
 
     def _stale_partners(self, s: _StepState) -> dict[int, BeaconIn]:
-        """Live previous-tree partners whose beacon did not arrive this step: their last beacon (docs/algorithms.md,
-        "Stale partners": keep the edge's rows at the last received values, inflated by the possible motion)."""
+        """Live previous-tree partners whose beacon did not arrive this step: their last beacon (docs/architecture.md,
+        "What a robot knows": keep the edge's rows at the last received values, inflated by the possible motion)."""
         prev = {e[0] if e[1] == self.rid else e[1] for e in self.prev_tree if self.rid in e}
         return {j: self.last_beacons[j] for j in sorted(prev - self.lost)
                 if j not in s.beacons and j in self.last_beacons}

@@ -26,7 +26,8 @@ deadline, the slack QP), missing commands, steps recorded of steps run, robots k
 agents saw, and messages dropped by the fault layer vs by validation; the smallest safety margin, the steps with
 a negative margin and the mean perturbation over the runs. Every number is read from the run's
 ``summary.json``. Run directories are kept under ``--out``; one progress line per run goes to stderr;
-``--jobs J`` runs J at a time in worker processes.
+``--jobs J`` runs J at a time in worker processes; a complete run directory of the same options left by an
+earlier invocation is reused (delete ``--out`` to re-run everything).
 """
 
 from __future__ import annotations
@@ -103,6 +104,18 @@ def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
     raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
 
 
+def _done(opts: RunOptions) -> dict[str, Any] | None:
+    """The summary of a complete run directory of these options from an earlier invocation, else None."""
+    assert opts.out is not None
+    try:
+        summary: dict[str, Any] = json.loads((opts.out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    same = summary.get("seed") == opts.seed and summary.get("steps_requested") == opts.steps and \
+        summary.get("steps_completed") == opts.steps and summary.get("scenario") == opts.scenario
+    return summary if same else None
+
+
 def _one(opts: RunOptions) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
     for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # quiet in worker processes too
@@ -131,14 +144,23 @@ def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequenc
                   f"{summary['collisions']}, lambda2=0 steps {summary['disconnected_steps_global']}, fault drops "
                   f"{summary['messages_dropped_by_fault']}", file=sys.stderr, flush=True)
 
+    todo = []
+    for plan, seed, opts in work:
+        kept = _done(opts)
+        if kept is not None:
+            report(plan, seed, kept, 0.0)  # complete from an earlier invocation: reused
+        else:
+            todo.append((plan, seed, opts))
     if jobs <= 1:
-        for plan, seed, opts in work:
+        for plan, seed, opts in todo:
             report(plan, seed, *_one(opts))
     else:
         with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [(plan, seed, pool.submit(_one, opts)) for plan, seed, opts in work]
+            futures = [(plan, seed, pool.submit(_one, opts)) for plan, seed, opts in todo]
             for plan, seed, fut in futures:
                 report(plan, seed, *fut.result())
+    order = [p.name for p in made]
+    rows.sort(key=lambda row: order.index(row[0].name))  # plan order, whatever was reused
     return table(rows)
 
 

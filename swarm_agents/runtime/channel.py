@@ -16,8 +16,11 @@ host's delivery layer (docs/architecture.md, "The channel"), never in a core:
 - **Round closing** (lockstep simulation, ``close_rounds``). The channel knows what it dropped and what it still
   holds, so it can tell a robot's shell that a round is over: the beacon round of step k once every radio
   neighbour's beacon of step k was delivered or all its copies dropped; a tree or C-ADMM round once every
-  sender the robot still waits for had that round's message dropped. A fault-free lockstep run therefore never
-  waits on a timer, and one with faults waits only for messages still on their way.
+  sender the robot still waits for had that round's message dropped, or has left that phase: a robot that
+  sent a C-ADMM packet of the step sends no more tree messages, and one whose final C-ADMM packet (done) was
+  dropped sends no more C-ADMM packets. A fault-free lockstep run therefore never waits on a timer, and one
+  with faults waits only for messages still on their way (over Zenoh, where messages on different keys may
+  arrive out of order, a round can then close before a late tree message: as if it had been lost).
 
 Kept out: decoding (the host decodes each sample once), the cores, any clock but the loop's.
 """
@@ -90,6 +93,9 @@ class Channel:
         # step -> (receiver, kind, sender, round) -> [copies seen, dropped, in flight, delivered]
         self._copies: dict[int, dict[tuple[int, str, int, int], list[int]]] = defaultdict(dict)
         self._drops_at: dict[int, set[int]] = defaultdict(set)  # step -> receivers with a dropped copy
+        # step -> (receiver, sender, phase): the sender will send the receiver nothing more of that phase this
+        # step (a C-ADMM copy was offered: it left the tree protocol; its final C-ADMM packet was dropped)
+        self._left: dict[int, set[tuple[int, int, str]]] = defaultdict(set)
         self._newest = -1
 
     # ------------------------------------------------------------------------------------------- plan
@@ -143,7 +149,7 @@ class Channel:
             return
         self._newest = step
         below = step - _KEEP_STEPS
-        for table in (self._radio, self._held, self._copies, self._drops_at):
+        for table in (self._radio, self._held, self._copies, self._drops_at, self._left):
             for k in [k for k in table if k < below]:
                 del table[k]
 
@@ -179,7 +185,12 @@ class Channel:
                 self._deliver(r, event)
             return
         table = self._copies[step]
+        left = self._left[step]
+        admm = kind == "admm"
+        final = admm and bool(getattr(getattr(event, "packet", None), "done", False))
         for r in reach:
+            if admm:
+                left.add((r, sender, "tree"))
             slot = (r, kind, sender, rnd)
             rec = table.get(slot)
             if rec is None:
@@ -196,6 +207,8 @@ class Channel:
             if d.drop:
                 rec[1] += 1
                 self._drops_at[step].add(r)
+                if final:
+                    left.add((r, sender, "admm"))
                 self.stats.fault_dropped += 1
                 self.stats.by_receiver_dropped[r] += 1
                 continue
@@ -218,9 +231,10 @@ class Channel:
 
     # ---------------------------------------------------------------------------------- round closing
     def had_drops(self, receiver: int, step: int) -> bool:
-        """Did the channel drop a copy of ``step`` for ``receiver`` (only then can it close a tree or C-ADMM
-        round: without a drop, the robot closes it itself when everything it waits for arrived)?"""
-        return receiver in self._drops_at.get(step, ())
+        """Can the channel close a tree or C-ADMM round of ``receiver`` at ``step``? Only after a drop in this
+        process at that step, or once a sender left a phase (without either, the robot closes every round
+        itself when everything it waits for arrived)."""
+        return bool(self._drops_at.get(step)) or bool(self._left.get(step))
 
     def round_over(self, receiver: int, a: Awaiting) -> bool:
         """Will the channel deliver nothing more of round ``a`` to ``receiver`` (lockstep simulation only)?"""
@@ -239,8 +253,13 @@ class Channel:
         if a.missing is None:
             return False
         table = self._copies.get(a.step, {})
+        left = self._left.get(a.step, set())
         for j in a.missing:
             rec = table.get((receiver, a.phase, j, a.round))
-            if rec is None or rec[1] == 0 or rec[2] > 0 or rec[3]:
+            if rec is not None and (rec[2] > 0 or rec[3]):
+                return False  # on its way, or delivered: the robot takes it
+            if (receiver, j, a.phase) in left:
+                continue  # it sends nothing more of this phase
+            if rec is None or rec[1] == 0:
                 return False
         return True

@@ -13,6 +13,7 @@ import math
 import random
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import pytest
 from scipy.stats import binom
@@ -308,8 +309,15 @@ _Index = dict[int, list[_Copy]]
 def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[int]]]) -> tuple[bool, bool]:
     """round_over and had_drops at check ``c``, from the offers before it and (in hindsight) their fates."""
     r, a = c.receiver, c.a
-    mine = [cp for cp in by_step.get(a.step, []) if cp.seq < c.seq and r in nbrs[a.step][cp.sender]]
-    had_drops = any(not cp.deliveries[r] for cp in mine)
+    before = [cp for cp in by_step.get(a.step, []) if cp.seq < c.seq]
+    mine = [cp for cp in before if r in nbrs[a.step][cp.sender]]
+
+    def reached(cp: _Copy) -> list[int]:
+        return [q for q in LOCAL_F if q != cp.sender and q in nbrs[a.step][cp.sender]]
+
+    # process-wide: a drop to any local robot, or a C-ADMM copy offered to one (its sender left the tree)
+    had_drops = any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
+        any(cp.kind == "admm" and reached(cp) for cp in before)
 
     def fate(sender: int) -> tuple[int, bool, bool, int]:
         """copies offered to r, any delivered before the check, any still in flight, how many dropped."""
@@ -328,7 +336,8 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
         assert a.missing is not None
         for j in a.missing:
             offered, delivered, in_flight, dropped = fate(j)
-            over = over and offered > 0 and dropped > 0 and not in_flight and not delivered
+            left_tree = a.phase == "tree" and any(cp.kind == "admm" and cp.sender == j for cp in mine)
+            over = over and not in_flight and not delivered and (left_tree or (offered > 0 and dropped > 0))
     return over, had_drops
 
 
@@ -384,7 +393,7 @@ def test_tree_round_by_hand() -> None:
         ch.offer("tree", 5, 0, 0, "t5r0", frozenset({0}))
         assert not ch.round_over(0, miss5)  # round 0 dropped is not round 1
         ch.offer("admm", 5, 0, 1, "a5r1", frozenset({0}))
-        assert not ch.round_over(0, miss5)  # nor is C-ADMM round 1
+        assert ch.round_over(0, miss5)  # 5 sent a C-ADMM packet: it left the tree protocol, sends no more
         ch.offer("tree", 5, 0, 1, "t5r1", frozenset({0}))
         assert ch.round_over(0, miss5)
         assert ch.round_over(0, Awaiting(0, "admm", 1, frozenset({5})))
@@ -420,3 +429,22 @@ def test_tree_round_by_hand() -> None:
 
     run_virtual(go())
 
+
+
+def test_a_dropped_final_admm_packet_ends_the_senders_admm_rounds() -> None:
+    """5's final C-ADMM packet (done) is dropped for 0: 5 sends no more C-ADMM packets this step, so every later
+    round of 0 that waits for 5 is over; a dropped packet that is not final ends its own round only."""
+    log = Log()
+    plan = FaultPlan(partitions=(FaultPlan.parse_partition("0|5@0-1"),))
+    ch = channel(log, plan=plan, close_rounds=True)
+    ch.on_radio(0, range(8), [(0, 5)])
+
+    def packet(done: bool) -> object:
+        return SimpleNamespace(packet=SimpleNamespace(done=done))
+
+    ch.offer("admm", 5, 0, 3, packet(False), frozenset({0}))
+    assert ch.round_over(0, Awaiting(0, "admm", 3, frozenset({5})))
+    assert not ch.round_over(0, Awaiting(0, "admm", 4, frozenset({5})))  # 5 may still send round 4
+    ch.offer("admm", 5, 0, 4, packet(True), frozenset({0}))
+    assert all(ch.round_over(0, Awaiting(0, "admm", n, frozenset({5}))) for n in (4, 5, 9))
+    assert not ch.round_over(0, Awaiting(0, "admm", 5, frozenset({5, 6})))  # 6 sent nothing
