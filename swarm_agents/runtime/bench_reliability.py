@@ -132,8 +132,9 @@ def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequenc
     base = RunOptions(scenario=scenario, method="dec-lct", robots=robots, steps=steps, progress=False,
                       transport="memory", round_timeout_ms=ROUND_TIMEOUT_MS)
     made = [make_plan(name, scenario, robots, steps) for name in plans]
+    # seed-major: an interrupted invocation leaves whole seeds, which a rerun with fewer --seeds reuses
     work = [(plan, seed, dataclasses.replace(base, seed=seed, out=out / f"{plan.name}-s{seed}", **plan.changes))
-            for plan in made for seed in range(seeds)]
+            for seed in range(seeds) for plan in made]
     rows: list[tuple[Plan, dict[str, Any]]] = []
 
     def report(plan: Plan, seed: int, summary: dict[str, Any], wall_s: float) -> None:

@@ -96,6 +96,9 @@ class Channel:
         # step -> (receiver, sender, phase): the sender will send the receiver nothing more of that phase this
         # step (a C-ADMM copy was offered: it left the tree protocol; its final C-ADMM packet was dropped)
         self._left: dict[int, set[tuple[int, int, str]]] = defaultdict(set)
+        self.dirty: set[int] = set()
+        """Receivers whose rounds may have become closable through the channel alone (a drop, a sender that left
+        a phase, a new radio) since the host last looked; the host clears it."""
         self._newest = -1
 
     # ------------------------------------------------------------------------------------------- plan
@@ -130,6 +133,7 @@ class Channel:
             nbrs[i].add(j)
             nbrs[j].add(i)
         self._radio[step] = _Radio({r: frozenset(v) for r, v in nbrs.items() if r in live})
+        self.dirty.update(live)
         self.advance(step)
         for item in self._held.pop(step, []):
             self._offer(*item)
@@ -189,8 +193,9 @@ class Channel:
         admm = kind == "admm"
         final = admm and bool(getattr(getattr(event, "packet", None), "done", False))
         for r in reach:
-            if admm:
+            if admm and (r, sender, "tree") not in left:
                 left.add((r, sender, "tree"))
+                self.dirty.add(r)
             slot = (r, kind, sender, rnd)
             rec = table.get(slot)
             if rec is None:
@@ -207,6 +212,7 @@ class Channel:
             if d.drop:
                 rec[1] += 1
                 self._drops_at[step].add(r)
+                self.dirty.add(r)
                 if final:
                     left.add((r, sender, "admm"))
                 self.stats.fault_dropped += 1

@@ -448,6 +448,7 @@ class AgentHost:
     async def _flush(self) -> None:
         """Hand each robot everything that arrived for it, as one batch (in arrival order); then close the
         rounds the channel will deliver nothing more of, and repeat while that gives the robots more to do."""
+        touched: set[int] = set()
         while True:
             while self._pending:
                 pend, self._pending = self._pending, []
@@ -458,11 +459,16 @@ class AgentHost:
                 for rid in sorted(batches):
                     if rid in self.cores:  # not killed meanwhile
                         await self._turn(rid, batches[rid], now)
+                        touched.add(rid)
             if not self.channel.close_rounds:
                 return
-            for rid, c in self.cores.items():
-                st = c.s
-                if st is None or not (st.phase == "beacon" or self.channel.had_drops(rid, st.step)):
+            # only robots whose state changed, or for which the channel learnt something, can have a round to close
+            look, touched = touched | self.channel.dirty, set()
+            self.channel.dirty.clear()
+            for rid in sorted(look):
+                c = self.cores.get(rid)
+                st = None if c is None else c.s
+                if c is None or st is None or not (st.phase == "beacon" or self.channel.had_drops(rid, st.step)):
                     continue
                 a = c.awaiting()
                 if a is None:

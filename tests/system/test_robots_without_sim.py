@@ -98,6 +98,12 @@ def test_eight_agents_and_a_toy_driver_stay_safe_and_connected_for_100_steps(tmp
         for g in set(groups):
             members = [i for i in range(N) if groups[i] == g]
             assert nx.is_connected(_graph(x, members, run["range_m"])), f"step {k}: subgroup {g} disconnected"
+    closest = min(float(np.min(np.hypot(*(x[:, None, :] - x[None, :, :]).transpose(2, 0, 1)) + 9 * np.eye(N)))
+                  for x in truth)
+    lam2 = min(float(nx.algebraic_connectivity(_graph(x, list(range(N)), run["range_m"]), method="tracemin_lu"))
+               for x in truth)
+    print(f"\nno-sim run: {STEPS} steps, closest pair {closest:.4f} m, min lambda2 {lam2:.4f}, "
+          f"{(logs / 'driver.log').read_text().strip().splitlines()[-1]}")
     scenario = load_scenario("small8")
     goal = targets(scenario, STEPS)
     start_d = np.hypot(*(truth[0] - targets(scenario, 0)).T).mean()
