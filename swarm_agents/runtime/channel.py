@@ -12,7 +12,7 @@ host's delivery layer (docs/architecture.md, "The channel"), never in a core:
   (:meth:`transport.fault.FaultDecider.decide_identity`) named by (kind, sender, receiver, step, round, copy
   number), so a broadcast can reach one neighbour and miss another, the same in memory as over Zenoh and
   whether the robots share a process or not. Drops and partitions are recorded; delays and duplicates are
-  scheduled on the event loop.
+  scheduled on the event loop, on a 1 ms grid (rounded up) so that the copies due together arrive together.
 - **Round closing** (lockstep simulation, ``close_rounds``). The channel knows what it dropped and what it still
   holds, so it can tell a robot's shell that a round is over: the beacon round of step k once every radio
   neighbour's beacon of step k was delivered or all its copies dropped; a tree or C-ADMM round once every
@@ -28,6 +28,7 @@ Kept out: decoding (the host decodes each sample once), the cores, any clock but
 from __future__ import annotations
 
 import asyncio
+import math
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ from transport.fault import FaultDecider, FaultPlan
 
 PeerKind = Literal["beacon", "tree", "admm"]
 _KEEP_STEPS = 4  # radio models and per-message records are kept this many steps behind the newest radio
+_DELAY_GRID_S = 0.001  # delayed copies are due on a 1 ms grid (rounded up): see Channel._delay
 
 
 @dataclass
@@ -96,6 +98,8 @@ class Channel:
         # step -> (receiver, sender, phase): the sender will send the receiver nothing more of that phase this
         # step (a C-ADMM copy was offered: it left the tree protocol; its final C-ADMM packet was dropped)
         self._left: dict[int, set[tuple[int, int, str]]] = defaultdict(set)
+        self._buckets: dict[int, list[tuple[float, int, int, list[int], object]]] = {}
+        self._seq = 0
         self.dirty: set[int] = set()
         """Receivers whose rounds may have become closable through the channel alone (a drop, a sender that left
         a phase, a new radio) since the host last looked; the host clears it."""
@@ -227,13 +231,28 @@ class Channel:
                 else:
                     self.stats.delayed += 1
                     rec[2] += 1
-                    asyncio.get_running_loop().call_later(delay, self._arrive, r, rec, event)
+                    self._delay(delay, r, rec, event)
 
-    def _arrive(self, receiver: int, rec: list[int], event: object) -> None:
-        rec[2] -= 1
-        rec[3] = 1
-        self.stats.delivered += 1
-        self._deliver(receiver, event)
+    def _delay(self, delay_s: float, receiver: int, rec: list[int], event: object) -> None:
+        """Deliver later. Due times are rounded up to a ``_DELAY_GRID_S`` grid, so the copies due in one grid
+        cell arrive in one turn of the event loop (in their exact order): per-receiver jitter would otherwise
+        make every copy, one per receiver, a loop turn of its own."""
+        loop = asyncio.get_running_loop()
+        due = loop.time() + delay_s
+        cell = math.ceil(due / _DELAY_GRID_S)
+        bucket = self._buckets.get(cell)
+        if bucket is None:
+            bucket = self._buckets[cell] = []
+            loop.call_at(cell * _DELAY_GRID_S, self._arrive, cell)
+        self._seq += 1
+        bucket.append((due, self._seq, receiver, rec, event))
+
+    def _arrive(self, cell: int) -> None:
+        for _, _, receiver, rec, event in sorted(self._buckets.pop(cell, ()), key=lambda c: (c[0], c[1])):
+            rec[2] -= 1
+            rec[3] = 1
+            self.stats.delivered += 1
+            self._deliver(receiver, event)
 
     # ---------------------------------------------------------------------------------- round closing
     def had_drops(self, receiver: int, step: int) -> bool:
