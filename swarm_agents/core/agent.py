@@ -204,6 +204,7 @@ class _StepState:
     timeouts: int = 0
     closed: set[tuple[RoundPhase, int]] = field(default_factory=set)
     shell_closes: int = 0
+    lossy_closes: int = 0
     half_split: int = 0
     static_bodies: int = 0
     silent: int = 0
@@ -343,6 +344,8 @@ class AgentCore:
     def _shell_closed(self, s: _StepState, phase: RoundPhase, rnd: int) -> bool:
         if (phase, rnd) in s.closed:
             s.shell_closes += 1
+            if phase != "beacon":  # in lockstep the shell closes every beacon round; a tree or C-ADMM close
+                s.lossy_closes += 1  # means something the robot waited for will not come
             return True
         return False
 
@@ -478,7 +481,8 @@ class AgentCore:
         return ({snd for buf in self._admm_buf.values() for snd in buf} - unread) | self.lost
 
     def _tree_over(self, s: _StepState) -> bool:
-        """Done, out of budget, or (after a round deadline fired) complete and said so, with every neighbour
+        """Done, out of budget, or (after a round deadline fired or the shell closed a tree or C-ADMM round: a
+        message was lost) complete and said so, with every neighbour
         still counted as incomplete gone from the protocol (``_left_tree``): its final tree message was lost
         and it sends no other, so the rest of the budget would be spent waiting a deadline per round."""
         proto = s.tree
@@ -488,7 +492,7 @@ class AgentCore:
         # only once a round deadline has fired this step: tree messages and C-ADMM packets travel on different
         # keys and may arrive in either order, so on a network that loses nothing the robot waits for the
         # tree message, which keeps a lockstep run the same function of the seed over Zenoh and in memory
-        if s.timeouts + s.shell_closes == 0 or not (proto.complete and proto.sent_complete):
+        if s.timeouts + s.lossy_closes == 0 or not (proto.complete and proto.sent_complete):
             return False
         gone = self._left_tree()
         return all(j in gone for j in proto.waiting_for())
