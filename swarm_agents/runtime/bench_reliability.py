@@ -116,10 +116,15 @@ def _done(opts: RunOptions) -> dict[str, Any] | None:
     return summary if same else None
 
 
+def _quiet() -> None:
+    """Faults make these loggers chatty; the summaries count what they would say."""
+    for name in ("sim_server", "swarm_agents.host", "transport.drop"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
 def _one(opts: RunOptions) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
-    for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # quiet in worker processes too
-        logging.getLogger(name).setLevel(logging.ERROR)
+    _quiet()  # in worker processes too
     run_memory(opts)
     assert opts.out is not None
     return json.loads((opts.out / "summary.json").read_text()), time.perf_counter() - t0
@@ -249,8 +254,7 @@ def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, ro
     if seeds < 1 or steps < 1 or jobs < 1:
         print("swarm bench reliability: error: --seeds, --steps and --jobs must be >= 1", file=sys.stderr)
         return 2
-    for name in ("sim_server", "swarm_agents.host", "transport.drop"):  # faults make them chatty: the
-        logging.getLogger(name).setLevel(logging.ERROR)  # summaries count what they would say
+    _quiet()
     print(bench_reliability(seeds, steps, names, out, scenario, robots, jobs=jobs))
     return 0
 

@@ -94,7 +94,7 @@ class Channel:
         self._held: dict[int, list[tuple[PeerKind, int, int, int, object, frozenset[int]]]] = defaultdict(list)
         # step -> (receiver, kind, sender, round) -> [copies seen, dropped, in flight, delivered]
         self._copies: dict[int, dict[tuple[int, str, int, int], list[int]]] = defaultdict(dict)
-        self._drops_at: dict[int, set[int]] = defaultdict(set)  # step -> receivers with a dropped copy
+        self._lossy: set[int] = set()  # steps in which some copy was dropped
         # step -> (receiver, sender, phase): the sender will send the receiver nothing more of that phase this
         # step (a C-ADMM copy was offered: it left the tree protocol; its final C-ADMM packet was dropped)
         self._left: dict[int, set[tuple[int, int, str]]] = defaultdict(set)
@@ -157,24 +157,24 @@ class Channel:
             return
         self._newest = step
         below = step - _KEEP_STEPS
-        for table in (self._radio, self._held, self._copies, self._drops_at, self._left):
+        for table in (self._radio, self._held, self._copies, self._left):
             for k in [k for k in table if k < below]:
                 del table[k]
+        self._lossy = {k for k in self._lossy if k >= below}
 
     # --------------------------------------------------------------------------------------- delivery
     def offer(self, kind: PeerKind, sender: int, step: int, rnd: int, event: object,
               receivers: frozenset[int]) -> None:
         """One received copy of ``sender``'s ``kind`` message of ``step``, round ``rnd``, for the local robots
         ``receivers`` (the sender itself is skipped)."""
-        rcv = receivers
         if step < self._newest - _KEEP_STEPS:
             self.stats.too_old += 1
             return  # far too old for anyone here
-        if self.use_radio and step not in self._radio:
+        if not self.radio_known(step):
             self.stats.held_for_radio += 1
-            self._held[step].append((kind, sender, step, rnd, event, rcv))
+            self._held[step].append((kind, sender, step, rnd, event, receivers))
             return
-        self._offer(kind, sender, step, rnd, event, rcv)
+        self._offer(kind, sender, step, rnd, event, receivers)
 
     def _offer(self, kind: PeerKind, sender: int, step: int, rnd: int, event: object,
                receivers: frozenset[int]) -> None:
@@ -215,7 +215,7 @@ class Channel:
             d = self.decider.decide_identity(f"{kind}\x00{sender}\x00{r}\x00{step}\x00{rnd}\x00{n}", sender, r, step)
             if d.drop:
                 rec[1] += 1
-                self._drops_at[step].add(r)
+                self._lossy.add(step)
                 self.dirty.add(r)
                 if final:
                     left.add((r, sender, "admm"))
@@ -255,11 +255,11 @@ class Channel:
             self._deliver(receiver, event)
 
     # ---------------------------------------------------------------------------------- round closing
-    def had_drops(self, receiver: int, step: int) -> bool:
-        """Can the channel close a tree or C-ADMM round of ``receiver`` at ``step``? Only after a drop in this
-        process at that step, or once a sender left a phase (without either, the robot closes every round
+    def may_close(self, step: int) -> bool:
+        """Can the channel close a tree or C-ADMM round of any local robot at ``step``? Only after a drop in
+        this process at that step, or once a sender left a phase (without either, a robot closes every round
         itself when everything it waits for arrived)."""
-        return bool(self._drops_at.get(step)) or bool(self._left.get(step))
+        return step in self._lossy or bool(self._left.get(step))
 
     def round_over(self, receiver: int, a: Awaiting) -> bool:
         """Will the channel deliver nothing more of round ``a`` to ``receiver`` (lockstep simulation only)?"""

@@ -468,7 +468,7 @@ class AgentHost:
             for rid in sorted(look):
                 c = self.cores.get(rid)
                 st = None if c is None else c.s
-                if c is None or st is None or not (st.phase == "beacon" or self.channel.had_drops(rid, st.step)):
+                if c is None or st is None or not (st.phase == "beacon" or self.channel.may_close(st.step)):
                     continue
                 a = c.awaiting()
                 if a is None:

@@ -246,13 +246,13 @@ class _Check:
     receiver: int
     a: Awaiting
     answer: bool
-    had_drops: bool
+    may_close: bool
 
 
 async def _round_scenario(seed: int, plan: FaultPlan, steps: int) -> tuple[
         list[_Copy], list[_Check], dict[int, dict[int, frozenset[int]]]]:
     """Random radios and random traffic (silent robots, one or two copies, rounds 0..2 of tree and C-ADMM),
-    with ``round_over`` and ``had_drops`` asked after every offer and every pause (virtual time)."""
+    with ``round_over`` and ``may_close`` asked after every offer and every pause (virtual time)."""
     rng = random.Random(seed)
     seq = itertools.count()
     copies: list[_Copy] = []
@@ -274,7 +274,7 @@ async def _round_scenario(seed: int, plan: FaultPlan, steps: int) -> tuple[
                 for size in (1, 2, 3):
                     awaits.append(Awaiting(k, phase, rnd, frozenset(rng.sample(others, size))))
             for a in awaits:
-                checks.append(_Check(s, r, a, ch.round_over(r, a), ch.had_drops(r, k)))
+                checks.append(_Check(s, r, a, ch.round_over(r, a), ch.may_close(k)))
 
     for k in range(steps):
         links = [(i, j) for i, j in itertools.combinations(ROBOTS, 2) if rng.random() < 0.5]
@@ -307,7 +307,7 @@ _Index = dict[int, list[_Copy]]
 
 
 def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[int]]]) -> tuple[bool, bool]:
-    """round_over and had_drops at check ``c``, from the offers before it and (in hindsight) their fates."""
+    """round_over and may_close at check ``c``, from the offers before it and (in hindsight) their fates."""
     r, a = c.receiver, c.a
     before = [cp for cp in by_step.get(a.step, []) if cp.seq < c.seq]
     mine = [cp for cp in before if r in nbrs[a.step][cp.sender]]
@@ -316,7 +316,7 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
         return [q for q in LOCAL_F if q != cp.sender and q in nbrs[a.step][cp.sender]]
 
     # process-wide: a drop to any local robot, or a C-ADMM copy offered to one (its sender left the tree)
-    had_drops = any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
+    may_close = any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
         any(cp.kind == "admm" and reached(cp) for cp in before)
 
     def fate(sender: int) -> tuple[int, bool, bool, int]:
@@ -338,7 +338,7 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
             offered, delivered, in_flight, dropped = fate(j)
             left_tree = a.phase == "tree" and any(cp.kind == "admm" and cp.sender == j for cp in mine)
             over = over and not in_flight and not delivered and (left_tree or (offered > 0 and dropped > 0))
-    return over, had_drops
+    return over, may_close
 
 
 @pytest.mark.parametrize("plan", [FaultPlan(drop=0.4), FaultPlan(drop=0.4, delay_ms=5.0, jitter_ms=10.0,
@@ -352,7 +352,7 @@ def test_round_over_exactly_when_nothing_more_can_arrive(plan: FaultPlan) -> Non
     for c in checks:
         over, had = _expected(c, by_step, nbrs)
         assert c.answer == over, f"round_over({c.receiver}, {c.a}) = {c.answer}, expected {over}"
-        assert c.had_drops == had, f"had_drops({c.receiver}, {c.a.step}) = {c.had_drops}, expected {had}"
+        assert c.may_close == had, f"may_close({c.a.step}) at receiver {c.receiver} = {c.may_close}, expected {had}"
         outcomes[(c.a.phase, over)] += 1
     for phase in ("beacon", "tree", "admm"):  # the scenario exercises both answers of every phase
         assert outcomes[(phase, True)] >= 20 and outcomes[(phase, False)] >= 20, outcomes
