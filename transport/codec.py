@@ -1,6 +1,6 @@
 """msgpack codec for the wire messages: ``encode(msg) -> bytes`` and a validating ``decode``.
 
-Wire form: one msgpack map ``{"type": <tag>, "v": 1, <field>: <value>, ...}`` (see ``messages`` for the field
+Wire form: one msgpack map ``{"type": <tag>, "v": 3, <field>: <value>, ...}`` (see ``messages`` for the field
 representation). Floats are packed as float64, so a decoded message is bit-identical to the encoded one.
 
 ``decode`` is the receive-side gate: whatever the bytes, it returns a valid message or raises
@@ -31,7 +31,7 @@ DEFAULT_MAX_BYTES: Final = 4 * 1024 * 1024
 _MAX_ARRAY_LEN: Final = MAX_EDGES
 _MAX_MAP_LEN: Final = 16_384
 _MAX_STR_LEN: Final = 4096
-_WIRE_VERSION: Final = 2
+_WIRE_VERSION: Final = 3
 
 M = TypeVar("M", bound=Message)
 

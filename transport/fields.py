@@ -310,6 +310,76 @@ def vec_map_to_wire(value: Mapping[int, FloatArray]) -> list[list[float | int]]:
     return [[rid, float(v[0]), float(v[1])] for rid, v in value.items()]
 
 
+MAX_LINK_ROWS: Final = 32
+"""Cap on the entries of one robot's row vector in a row map (the pair rows two robots share)."""
+
+
+def check_row_map(value: object, name: str) -> dict[int, FloatArray]:
+    """A mapping id -> (k,) read-only float64 vector with 0 <= k <= MAX_LINK_ROWS, finite entries."""
+    if not isinstance(value, Mapping):
+        raise InvalidMessage("bad_type", f"{name} must be a mapping id -> vector")
+    if len(value) > MAX_ROBOTS:
+        raise InvalidMessage("out_of_range", f"{name} has more than {MAX_ROBOTS} entries")
+    out: dict[int, FloatArray] = {}
+    for k, v in value.items():
+        rid = check_int(k, f"{name} key")
+        out[rid] = _row_vector(v, f"{name}[{rid}]")
+    return out
+
+
+def _row_vector(v: object, name: str) -> FloatArray:
+    if isinstance(v, np.ndarray):
+        if v.ndim != 1 or v.dtype.kind not in "fiu":
+            raise InvalidMessage("bad_shape", f"{name} must be a vector of numbers")
+        entries: Sequence[object] = v.tolist()
+    else:
+        entries = check_seq(v, name, SHAPE_SLACK)
+    if len(entries) > MAX_LINK_ROWS:
+        raise InvalidMessage("out_of_range", f"{name} has more than {MAX_LINK_ROWS} entries")
+    out = np.array([check_float(e, f"{name}[{i}]") for i, e in enumerate(entries)], dtype=np.float64)
+    return frozen(out)
+
+
+def row_map_from_wire(value: object, name: str) -> dict[int, FloatArray]:
+    """The full checks of a wire row map (``[[id, v1, ..., vk], ...]``); the exact form has ``fast_rows``."""
+    out: dict[int, FloatArray] = {}
+    items = check_seq(value, name, MAX_ROBOTS)
+    for k, entry in enumerate(items):
+        entries = check_seq(entry, f"{name}[{k}]", SHAPE_SLACK)
+        if not entries:
+            raise InvalidMessage("bad_shape", f"{name}[{k}] must be [id, v1, ..., vk]")
+        rid = check_int(entries[0], f"{name}[{k}][0]")
+        if rid in out:
+            raise InvalidMessage("duplicate_id", f"{name} repeats id {rid}")
+        out[rid] = _row_vector(list(entries[1:]), f"{name}[{rid}]")
+    return out
+
+
+def fast_rows(items: object) -> dict[int, FloatArray] | None:
+    """``{id: (k,) frozen vector}`` if ``items`` is the wire's exact form of a row map (a list of
+    ``[int id, float, ...]`` with distinct ids, finite values, at most MAX_LINK_ROWS values), else None."""
+    if type(items) is not list or len(items) > MAX_ROBOTS:
+        return None
+    out: dict[int, FloatArray] = {}
+    isfinite = math.isfinite
+    for t in items:
+        if type(t) is not list or not t or len(t) > MAX_LINK_ROWS + 1:
+            return None
+        i = t[0]
+        vals = t[1:]
+        if type(i) is not int or not 0 <= i <= MAX_ID or i in out \
+                or any(type(x) is not float or not isfinite(x) for x in vals):
+            return None
+        arr = np.array(vals, dtype=np.float64)
+        arr.setflags(write=False)
+        out[i] = arr
+    return out
+
+
+def row_map_to_wire(value: Mapping[int, FloatArray]) -> list[list[float | int]]:
+    return [[rid, *(float(x) for x in v)] for rid, v in value.items()]
+
+
 def check_number_map(value: object, name: str, floats_only: bool) -> dict[str, float | int]:
     if not isinstance(value, Mapping):
         raise InvalidMessage("bad_type", f"{name} must be a mapping str -> number")

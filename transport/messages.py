@@ -1,6 +1,6 @@
 """Wire messages (the shared wire contract of ARCHITECTURE.md section 3), validated at construction.
 
-Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (2). Construction
+Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (3). Construction
 validates types, shapes, finiteness and ranges and raises ``InvalidMessage(reason)`` ("we did something
 illegal"); ``codec.decode`` turns the same failures into ``DecodeError(reason)`` ("the peer did"), so a
 received message that exists is a valid one.
@@ -47,12 +47,14 @@ from transport.fields import (
     check_ids,
     check_int,
     check_number_map,
+    check_row_map,
     check_rows,
     check_seq,
     check_str,
     check_vec,
     check_vec_map,
     fast_ids,
+    fast_rows,
     fast_triples,
     fast_uint,
     fast_vec2,
@@ -60,6 +62,8 @@ from transport.fields import (
     from_wire_vec,
     frozen,
     require_fields,
+    row_map_from_wire,
+    row_map_to_wire,
     same_value,
     set_field,
     to_wire_mat,
@@ -117,7 +121,7 @@ class Message:
     """Base of the wire messages: value equality, the wire-field interface."""
 
     TYPE: ClassVar[str]
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3
     """Wire version 2: ``obs`` lost ``alive``, ``links`` became ``radio``, ``pose`` is new."""
 
     def __eq__(self, other: object) -> bool:
@@ -353,8 +357,9 @@ class AdmmMsg(Message):
     ``own`` is this robot's value for itself; ``copies[j]`` its value for neighbour j; ``aux[j]`` an optional
     second value per neighbour (duals; may be empty); ``streak`` the consecutive converged iterations;
     ``done`` whether this robot stopped iterating; ``round`` and ``phase`` (a short name such as
-    ``exchange``) say where in the protocol the message belongs. On the wire ``copies`` and ``aux`` are lists
-    of ``[id, x, y]``.
+    ``exchange``) say where in the protocol the message belongs; ``gifts[j]`` the slack (one value per pair
+    row shared with j, in row order) this robot has given j so far this step, cumulative. On the wire
+    ``copies`` and ``aux`` are lists of ``[id, x, y]``, ``gifts`` a list of ``[id, g1, ..., gk]``.
     """
 
     TYPE: ClassVar[str] = "admm"
@@ -368,6 +373,7 @@ class AdmmMsg(Message):
     done: bool = False
     round: int = 0
     phase: str = "exchange"
+    gifts: Mapping[int, FloatArray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         set_field(self, "rid", check_int(self.rid, "rid"))
@@ -380,13 +386,14 @@ class AdmmMsg(Message):
         set_field(self, "done", check_bool(self.done, "done"))
         set_field(self, "round", check_int(self.round, "round"))
         set_field(self, "phase", check_str(self.phase, "phase", empty_ok=False))
+        set_field(self, "gifts", check_row_map(self.gifts, "gifts"))
 
     def to_wire(self) -> dict[str, Any]:
         own = self.own
         return {"rid": self.rid, "step": self.step, "iteration": self.iteration,
                 "own": [float(own[0]), float(own[1])], "copies": vec_map_to_wire(self.copies),
                 "aux": vec_map_to_wire(self.aux), "streak": self.streak, "done": self.done, "round": self.round,
-                "phase": self.phase}
+                "phase": self.phase, "gifts": row_map_to_wire(self.gifts)}
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
@@ -399,13 +406,15 @@ class AdmmMsg(Message):
                 own = fast_vec2(w["own"])
                 copies = fast_triples(w["copies"])
                 aux = fast_triples(w["aux"])
-                if own is not None and copies is not None and aux is not None:
+                gifts = fast_rows(w["gifts"])
+                if own is not None and copies is not None and aux is not None and gifts is not None:
                     return cls.unchecked(rid=w["rid"], step=w["step"], iteration=w["iteration"], own=own,
                                          copies=copies, aux=aux, streak=w["streak"], done=done, round=w["round"],
-                                         phase=phase)
+                                         phase=phase, gifts=gifts)
         require_fields(wire, [f.name for f in fields(cls)])
         copies, aux = vec_map_from_wire(wire["copies"], "copies"), vec_map_from_wire(wire["aux"], "aux")
-        return cls(**{**wire, "copies": copies, "aux": aux})
+        gifts = row_map_from_wire(wire["gifts"], "gifts")
+        return cls(**{**wire, "copies": copies, "aux": aux, "gifts": gifts})
 
 
 _ADMM_FIELDS: Final = frozenset(f.name for f in fields(AdmmMsg))

@@ -80,6 +80,7 @@ from .admm_types import (
     StopReason,
 )
 from .config import AdmmVariant, ControlConfig
+from .ledger import SplitLedger
 from .localqp import LocalProblem, LocalQp, LocalStatus, admm_constraints, anchored_constraints
 
 __all__ = ["DEFAULT_RELAXATION", "AdmmAgent", "AdmmPacket", "AdmmProtocolError", "AdmmResult", "AdmmStatus",
@@ -120,6 +121,17 @@ def _as_cube(rows: Sequence[Sequence[object]], width: int) -> F | None:
 
 _ZERO2 = np.zeros(2)
 _ZERO2.setflags(write=False)
+
+
+def _gift_vector(v: object) -> F | None:
+    """A partner's gift announcement as a float64 vector, or None when absent or not a flat vector."""
+    if v is None:
+        return None
+    try:
+        out = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return out if out.ndim == 1 else None
 
 
 def _sq(v: F) -> float:
@@ -212,6 +224,11 @@ class AdmmAgent:
         self.rejected = 0
         self._f_last = np.zeros(0)
         self._qp = self._build_qp()
+        self._ledger = SplitLedger(problem, alpha=cfg.alpha_mps, slack_weight=cfg.slack_weight) \
+            if cfg.admm_certified else None
+        if self._ledger is not None:
+            self._ledger.warm_start(w0.splits)
+        self._row_slot = self._rows_to_slots()
 
     # ----------------------------------------------------------------- public API
     @property
@@ -242,6 +259,32 @@ class AdmmAgent:
     def last_linear_term(self) -> F:
         """The linear term f of the last local solve (diagnostics and benchmarks)."""
         return self._f_last.copy()
+
+    @property
+    def ledger(self) -> SplitLedger | None:
+        """The split ledger (None when ``admm_certified`` is off): read it, do not drive it."""
+        return self._ledger
+
+    def interrupt(self, packets: Mapping[int, AdmmPacket] | None = None) -> AdmmPacket | None:
+        """Stop now (a deadline): take in ``packets`` (the current round's, if any: their gifts count), do not
+        iterate, finish, and return the final packet to send (None without partners), which tells partners
+        and the shell that this robot has stopped; partners that receive it stop too.
+
+        The command (``result()``) is the ledger's answer over the shares held at this moment; without a
+        ledger (or before the first solve) it is the answer of the half split (every pair row at b/2), the
+        certified fallback of a robot that has no ledger."""
+        if self._result is not None:
+            return None
+        final: AdmmPacket | None = None
+        if packets and self._iter > 0:
+            self._ingest(packets, self._round)
+        if self.problem.partners:
+            final = self._stop("deadline")
+        if self._ledger is None:
+            self._ledger = SplitLedger(self.problem, alpha=self.cfg.alpha_mps, slack_weight=self.cfg.slack_weight)
+        self._stop_reason = "deadline"
+        self._finish_with_ledger(self._ledger, interrupted=True)
+        return final
 
     def start(self) -> AdmmPacket | None:
         """Run the first local solve and return the first packet (round 1).
@@ -292,6 +335,7 @@ class AdmmAgent:
         partner_stopped = bool(self._done)
         if self.variant == "one-exchange":
             self._one_exchange_update(mask)
+            self._give()
             return self._after_iteration(partner_stopped)
         if cur % 2 == 1:  # message A received: owner computes z_i
             if partner_stopped:
@@ -299,6 +343,7 @@ class AdmmAgent:
             self._consensus()
             return self._packet("consensus", self._z_own, {}, {})
         self._two_exchange_update(mask)
+        self._give()
         return self._after_iteration(partner_stopped)
 
     def result(self) -> AdmmResult:
@@ -310,7 +355,9 @@ class AdmmAgent:
     def _packet(self, phase: Phase, own: F, copies: Mapping[int, F], duals: Mapping[int, F],
                 done: bool = False) -> AdmmPacket:
         self._round += 1
-        return AdmmPacket(self.rid, self._round, self._iter, phase, own.copy(), copies, self._streak, done, duals)
+        gifts = {} if self._ledger is None else self._ledger.all_gifts()
+        return AdmmPacket(self.rid, self._round, self._iter, phase, own.copy(), copies, self._streak, done, duals,
+                          gifts)
 
     def _value_packet(self) -> AdmmPacket:
         c = self._coupled
@@ -346,6 +393,8 @@ class AdmmAgent:
             if pkt.sender != p or rnd <= seen[p]:
                 self.rejected += 1
                 continue
+            if self._ledger is not None:
+                self._ledger.receive(p, _gift_vector(pkt.gifts.get(me)))
             if pkt.done:
                 for_me = pkt.copies.get(me)
                 vals = _as_block([pkt.own] if for_me is None else [pkt.own, for_me])
@@ -427,6 +476,25 @@ class AdmmAgent:
         self._slot = {q: j for j, q in enumerate(self._coupled)}
         self._half = sorted([*self._half, p])
         self._qp = self._build_qp()
+        self._row_slot = self._rows_to_slots()
+
+    def _rows_to_slots(self) -> NDArray[np.int64]:
+        """For each pair row, the slot of its partner among the coupled partners (-1: half-split partner)."""
+        return np.array([self._slot.get(int(p), -1) for p in self.problem.row_partner], dtype=np.int64)
+
+    def _give(self) -> None:
+        """Move the ledger's shares towards the anchored split of the current iterate (:mod:`ledger`)."""
+        led = self._ledger
+        if led is None or not self._coupled:
+            return
+        if self.variant == "one-exchange":
+            z_own, z_part = self._own, self._rx_own
+        else:
+            z_own, z_part = self._z_own, self._Z
+        rs = self._row_slot
+        coupled = rs >= 0
+        per_row = z_part[np.where(coupled, rs, 0)]
+        led.give_towards(led.targets(z_own, per_row), coupled)
 
     def _solve_next(self) -> None:
         """One local QP: 6.7 step (1) or 6.3 step (1) with the current duals and received values."""
@@ -535,8 +603,25 @@ class AdmmAgent:
         self._decl = {p: (z_me, z_part[k]) for k, p in enumerate(self._coupled)}
         return self._packet("final", z_me, {p: zp for p, (_, zp) in self._decl.items()}, {}, done=True)
 
+    def _finish_with_ledger(self, ledger: SplitLedger, *, interrupted: bool = False) -> None:
+        u, certified = ledger.answer()
+        applied: Applied = "certified" if certified else "uncertified"
+        self._result = self._make_result(u, applied, tuple(self._half), interrupted=interrupted)
+
+    def _make_result(self, u: F, applied: Applied, half: tuple[int, ...], *, interrupted: bool = False) -> AdmmResult:
+        return AdmmResult(
+            rid=self.rid, u=u, iterations=self._iter, rounds=self._round,
+            primal_residual_local=self._hist_r[-1] if self._hist_r else 0.0,
+            status=self._status(), stop_reason=self._stop_reason, applied=applied, anchored=applied == "anchored",
+            half_split_partners=tuple(sorted(set(half))), local_status=self._local_status,
+            own_history=np.array(self._hist_own).reshape(-1, 2), residual_history=np.array(self._hist_r),
+            warm=self._carry_over(), interrupted=interrupted)
+
     def _finish(self) -> None:
         me = self.rid
+        if self._ledger is not None:
+            self._finish_with_ledger(self._ledger)
+            return
         anchors: dict[int, tuple[F, F]] = {}
         half = list(self._half)
         for p in self._coupled:
@@ -557,22 +642,18 @@ class AdmmAgent:
             sol = qp.solve(-2.0 * self.problem.u_nom)
             if sol.status == "solved":
                 u, applied = sol.x.copy(), "anchored"
-        self._result = AdmmResult(
-            rid=me, u=u, iterations=self._iter, rounds=self._round,
-            primal_residual_local=self._hist_r[-1] if self._hist_r else 0.0, status=self._status(),
-            stop_reason=self._stop_reason, applied=applied, anchored=applied == "anchored",
-            half_split_partners=tuple(sorted(set(half))), local_status=self._local_status,
-            own_history=np.array(self._hist_own).reshape(-1, 2), residual_history=np.array(self._hist_r),
-            warm=self._carry_over())
+        self._result = self._make_result(u, applied, tuple(half))
 
     def _carry_over(self) -> AdmmWarm:
         c = self._coupled
+        splits = {} if self._ledger is None else self._ledger.carry_over()
         if self.variant == "one-exchange":
             vals = {self.rid: self._own.copy(), **{p: self._rx_own[k].copy() for k, p in enumerate(c)}}
             return AdmmWarm(vals, {p: self._lam[k].copy() for k, p in enumerate(c)},
-                            {p: self._mu[k].copy() for k, p in enumerate(c)})
+                            {p: self._mu[k].copy() for k, p in enumerate(c)}, splits)
         vals = {self.rid: self._z_own.copy(), **{p: self._Z[k].copy() for k, p in enumerate(c)}}
-        return AdmmWarm(vals, {p: self._W[k].copy() for k, p in enumerate(c)}, {self.rid: self._w_own.copy()})
+        return AdmmWarm(vals, {p: self._W[k].copy() for k, p in enumerate(c)}, {self.rid: self._w_own.copy()},
+                        splits)
 
     def _status(self) -> AdmmStatus:
         if self._local_status != "solved":

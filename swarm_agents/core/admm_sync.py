@@ -57,14 +57,16 @@ Observer = Callable[[int, Sequence[AdmmAgent]], None]
 def run_sync(cfg: ControlConfig, rows: RowSet, u_nom: F, *, variant: AdmmVariant | None = None,
              warm: F | Sequence[AdmmWarm] | None = None, drop: DropRule | None = None,
              stop_streak: int | None = None, max_iter: int | None = None, permute: Permutation | None = None,
-             observer: Observer | None = None, relaxation: float | None = None) -> SyncResult:
+             observer: Observer | None = None, relaxation: float | None = None,
+             interrupt_at: int | None = None) -> SyncResult:
     """Run one AdmmAgent per robot in lock-step rounds through the public API (the runtime's model).
 
     u_nom (N,2). ``warm``: None (cold start from u_nom), an (N,2) array of initial copies / z, or one
     :class:`AdmmWarm` per robot (e.g. the previous step's ``SyncResult.warm()``; values it lacks fall back
     to u_nom). ``drop(sender, receiver, round)`` True loses that packet; ``permute(receiver, round,
     senders)`` reorders a receiver's inbox; ``observer(round, agents)`` is called before each round is
-    delivered. ``variant`` and ``max_iter`` override the config.
+    delivered. ``variant`` and ``max_iter`` override the config. ``interrupt_at`` stops every robot still
+    running when that round is due (:meth:`AdmmAgent.interrupt`, a deadline), before its packets are delivered.
     """
     over: dict[str, object] = {}
     if variant is not None:
@@ -82,7 +84,8 @@ def run_sync(cfg: ControlConfig, rows: RowSet, u_nom: F, *, variant: AdmmVariant
             starts.append(AdmmWarm({v: src[v] for v in ids}))
         else:
             w = warm[pb.rid]
-            starts.append(AdmmWarm({v: w.values.get(v, u_nom[v]) for v in ids}, w.copy_duals, w.own_duals))
+            starts.append(AdmmWarm({v: w.values.get(v, u_nom[v]) for v in ids}, w.copy_duals, w.own_duals,
+                                   w.splits))
     agents = [AdmmAgent(run_cfg, pb, st, stop_streak=stop_streak, relaxation=relaxation)
               for pb, st in zip(problems, starts, strict=True)]
     out: dict[int, AdmmPacket | None] = {i: a.start() for i, a in enumerate(agents)}
@@ -92,6 +95,10 @@ def run_sync(cfg: ControlConfig, rows: RowSet, u_nom: F, *, variant: AdmmVariant
             observer(rnd, agents)
         active = [i for i in range(n) if not agents[i].finished]
         if not active:
+            break
+        if interrupt_at is not None and rnd >= interrupt_at:
+            for i in active:
+                agents[i].interrupt()
             break
         nxt: dict[int, AdmmPacket | None] = {}
         for r in active:

@@ -22,8 +22,8 @@ __all__ = ["AdmmPacket", "AdmmProtocolError", "AdmmResult", "AdmmStatus", "AdmmW
 F = NDArray[np.float64]
 Phase = Literal["exchange", "copies", "consensus", "final"]
 AdmmStatus = Literal["converged", "max_iter", "stalled", "local_infeasible"]
-Applied = Literal["anchored", "own_copy", "zero"]
-StopReason = Literal["streak", "max_iter", "partner", "isolated"]
+Applied = Literal["certified", "uncertified", "anchored", "own_copy", "zero"]
+StopReason = Literal["streak", "max_iter", "partner", "isolated", "deadline"]
 
 _STATUS_RANK: dict[AdmmStatus, int] = {"converged": 0, "max_iter": 1, "stalled": 2, "local_infeasible": 3}
 
@@ -42,7 +42,8 @@ class AdmmPacket:
     phase ``final`` (done=True): own = the sender's anchor for itself, copies = {j: its anchor for j}.
     A coupled partner missing from ``copies`` (non-consensus phases) means the sender half-split that link.
     ``duals`` may be left empty: the owner then falls back to accumulating its own link term (plain 6.7,
-    exact under perfect delivery but drifting under one-sided loss).
+    exact under perfect delivery but drifting under one-sided loss). ``gifts[j]`` (one entry per pair row
+    shared with j, in row order) is the slack the sender has given j so far, cumulative (:mod:`ledger`).
     """
 
     sender: int
@@ -54,6 +55,7 @@ class AdmmPacket:
     streak: int
     done: bool
     duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
+    gifts: Mapping[int, F] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +80,7 @@ class AdmmResult:
     own_history: F
     residual_history: F
     warm: AdmmWarm
+    interrupted: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,3 +98,5 @@ class AdmmWarm:
     values: Mapping[int, F]
     copy_duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
     own_duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
+    splits: Mapping[int, tuple[tuple[int, ...], F]] = dataclasses.field(default_factory=dict)
+    """partner -> (row kinds, net slack received minus given per row): the ledger's split (:mod:`ledger`)."""

@@ -183,6 +183,10 @@ class AgentTiming:
 
     round_timeout_ns: int = 2_000_000_000
     early_close: bool = False
+    step_budget_ns: int | None = None
+    """Real-time budget of a whole step, from the measurement's arrival: when it runs out the robot stops where
+    it is and sends the deadline answer (the split ledger's command over the shares it holds, docs/algorithms.md,
+    "The certified answer"). None: no budget beyond the per-round deadlines."""
 
 
 @dataclass
@@ -191,6 +195,8 @@ class _StepState:
     obs: ObsIn | None = None
     phase: Phase = "idle"
     deadline_ns: int = 0
+    budget_ns: int | None = None  # real-time end of the step's budget (AgentTiming.step_budget_ns)
+    out_of_budget: bool = False
     x_hat: F | None = None
     cov: F | None = None
     u_nom: F | None = None
@@ -322,7 +328,8 @@ class AgentCore:
                 if s.obs is not None:
                     out += self._start_step(s)
             elif s.phase == "beacon":
-                if self._shell_closed(s, "beacon", 0) or self._beacons_in(s) or self._expired(s):
+                if self._shell_closed(s, "beacon", 0) or self._beacons_in(s) or self._expired(s) \
+                        or self._over_budget(s, 0):  # (only the clock can end the budget here)
                     out += self._start_tree(s)
             elif s.phase == "tree":
                 out += self._tree_round(s)
@@ -332,8 +339,17 @@ class AgentCore:
                 break  # no phase change and no completed round: wait for input (a finished round may find
                 #        the next round's messages already buffered, so progress loops on)
         if s is not None and s.phase in ("beacon", "tree", "admm"):
-            out.append(WakeAt(s.deadline_ns))
+            out.append(WakeAt(s.deadline_ns if s.budget_ns is None else min(s.deadline_ns, s.budget_ns)))
         return out
+
+    def _over_budget(self, s: _StepState, rounds: int) -> bool:
+        """The step's budget is spent: stopping now would use ``rounds`` message rounds in all (the final C-ADMM
+        packet included) and that reaches ``cfg.step_round_budget`` (lockstep), or the real-time budget passed.
+        Once spent it stays spent for the step."""
+        if not s.out_of_budget:
+            r = self.cfg.step_round_budget
+            s.out_of_budget = (r > 0 and rounds >= r) or (s.budget_ns is not None and self.now_ns >= s.budget_ns)
+        return s.out_of_budget
 
     def _expired(self, s: _StepState) -> bool:
         if self.now_ns >= s.deadline_ns:
@@ -382,6 +398,8 @@ class AgentCore:
         self.last_est = (s.x_hat, s.cov)
         s.u_nom = problem.nominal_control(s.x_hat[None, :], s.obs.target[None, :], self.cfg)[0]
         s.phase = "beacon"
+        if self.timing.step_budget_ns is not None:
+            s.budget_ns = self.now_ns + self.timing.step_budget_ns
         self._arm(s)
         if not self.spec.constrained:
             return self._finish(s, s.u_nom, {})
@@ -462,6 +480,8 @@ class AgentCore:
         got = {k: v for k, v in self._tree_buf.get(r, {}).items()}
         needed = [j for j in proto.waiting_for() if j not in self.lost]
         if not all(j in got for j in needed) and not self._shell_closed(s, "tree", r) and not self._expired(s):
+            if self._over_budget(s, s.tree_rounds + 2):
+                return self._start_admm(s)
             return []
         # late messages of earlier rounds still carry records: absorb the newest per sender
         for rr in sorted(k for k in self._tree_buf if k < r):
@@ -487,8 +507,8 @@ class AgentCore:
         and it sends no other, so the rest of the budget would be spent waiting a deadline per round."""
         proto = s.tree
         assert proto is not None
-        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
-            return True
+        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget or self._over_budget(s, s.tree_rounds + 2):
+            return True  # (the budget leaves the beacon round and one C-ADMM round for the deadline answer)
         # only once a round deadline has fired this step: tree messages and C-ADMM packets travel on different
         # keys and may arrive in either order, so on a network that loses nothing the robot waits for the
         # tree message, which keeps a lockstep run the same function of the seed over Zenoh and in memory
@@ -535,11 +555,16 @@ class AgentCore:
         if self.warm is not None:
             values.update({k: v for k, v in self.warm.values.items() if k in values})
             if self.cfg.admm_warm_duals:
-                warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals)
+                warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals, self.warm.splits)
         s.admm = AdmmAgent(self.cfg, local, warm, stop_streak=stop, relaxation=self.cfg.admm_relaxation)
         s.phase = "admm"
         s.admm_round = 0
         self._arm(s)
+        if self._over_budget(s, s.tree_rounds + 2):
+            # one round left: the answer of the shares held now (the half split); the final packet tells the
+            # partners (and the channel) that we stopped
+            final = s.admm.interrupt()
+            return ([] if final is None else [Publish("admm", s.step, final)]) + self._admm_done(s)
         first = s.admm.start()
         if first is None:
             return self._admm_done(s)
@@ -610,12 +635,19 @@ class AgentCore:
         got = self._admm_buf.get(r, {})
         if s.admm_needed is None:
             s.admm_needed = frozenset(agent.waiting_for()) - self.lost
+        late = False
         if not s.admm_needed <= got.keys() and not self._shell_closed(s, "admm", r) and not self._expired(s):
-            return []
+            if not self._over_budget(s, 1 + s.tree_rounds + r):  # (only the clock can end the budget here)
+                return []
+            late = True  # out of time mid-round: take what came, then answer
         s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
         for k in [k for k in self._admm_buf if k < r]:
             self._admm_buf.pop(k)
+        if late or self._over_budget(s, 1 + s.tree_rounds + r + 1):  # beacon, tree, r rounds and the final
+            final = agent.interrupt(packets)  # this round's gifts count; no further iteration
+            stop: list[Effect] = [] if final is None else [Publish("admm", s.step, final)]
+            return stop + self._admm_done(s)
         nxt = agent.on_round(packets)
         if nxt is not None:
             s.admm_round = nxt.round
@@ -643,6 +675,9 @@ class AgentCore:
             "static_bodies": float(s.static_bodies),
             "silent_neighbours": float(s.silent),
             "anchored": float(res.applied == "anchored"),
+            "certified": float(res.applied == "certified"),
+            "uncertified": float(res.applied == "uncertified"),
+            "deadline_answer": float(res.interrupted),
             "infeasible": float(res.status == "local_infeasible"),
             "timeouts": float(s.timeouts),
             "rounds_closed_by_shell": float(s.shell_closes),

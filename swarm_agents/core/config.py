@@ -72,9 +72,14 @@ class ControlConfig:
     admm_eps_rel: float = 1e-3
     admm_tau_max: int = 5
     admm_anchored: bool = True
+    # apply the command of the split ledger (ledger.py): every pair row's halves provably sum to the row
+    admm_certified: bool = True
     admm_relaxation: float | None = None  # over-relaxation alpha in (0, 2); None: per-variant default (admm.py)
     admm_warm_duals: bool = True
     local_solver: LocalSolver = "daqp"
+    # message rounds a step may use in all (1 beacon + tree + C-ADMM, its final round included); when spent, each
+    # robot sends its deadline answer (agent.py, docs/algorithms.md "The certified answer"). 0: no budget; else >= 3
+    step_round_budget: int = 0
     # Dec-LCT tree protocol
     tree_round_budget: int = 60
     beacon_copies: int = 2  # each beacon is sent this many times (independent losses; duplicates are ignored)
@@ -100,6 +105,9 @@ class ControlConfig:
         if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
                 abs(sum(self.eps_split) - 1.0) > 1e-9:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.step_round_budget < 0 or self.step_round_budget in (1, 2):
+            raise ConfigError("step_round_budget: 0 (no budget) or at least 3 (the beacon, a tree round and the "
+                              f"final C-ADMM round), got {self.step_round_budget}")
         if self.admm_relaxation is not None and not (0.0 < self.admm_relaxation < 2.0):
             raise ConfigError(f"admm_relaxation: must lie in (0, 2), got {self.admm_relaxation}")
         if self.admm_max_iter < 1 or self.admm_tau_max < 1 or self.tree_round_budget < 1 or self.beacon_copies < 1 \

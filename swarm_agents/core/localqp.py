@@ -67,6 +67,7 @@ class LocalProblem:
     own_first: B
     single_a: F
     single_b: F
+    row_kind: I | None = None  # SAFETY / CONNECTIVITY per pair row (problem.py), None when unknown
 
     @classmethod
     def from_rows(cls, rid: int, rows: RowSet, u_nom_i: F) -> LocalProblem:
@@ -84,7 +85,8 @@ class LocalProblem:
         return cls(rid=int(rid), u_nom=np.array(u_nom_i, dtype=np.float64).reshape(2),
                    partners=tuple(int(p) for p in np.unique(partner)), row_partner=partner,
                    a_own=a_own, a_other=a_other, b=rows.b[sel].copy(), own_first=own_first,
-                   single_a=rows.sa[single].copy(), single_b=rows.sb[single].copy())
+                   single_a=rows.sa[single].copy(), single_b=rows.sb[single].copy(),
+                   row_kind=rows.kind[sel].copy())
 
     def rows_of(self, partner: int) -> slice:
         """The contiguous block of pair rows shared with ``partner``."""

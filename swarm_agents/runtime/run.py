@@ -268,9 +268,11 @@ def run_memory(opts: RunOptions) -> dict[str, Any]:
 def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transport: str,
            wall_s: float) -> dict[str, Any]:
     """Write summary.json (and figures); return the summary."""
-    diag_keys = ("tree_fallback", "half_split_partners", "timeouts", "anchored", "admm_rounds")
+    diag_keys = ("tree_fallback", "half_split_partners", "timeouts", "anchored", "admm_rounds", "uncertified",
+                 "deadline_answer")
     fallbacks = {k: int(sum(1 for r in records if any(d.get(k, 0) for d in r.diags.values())))
                  for k in diag_keys}
+    answers, answers_by_robot = answer_counts(records, len(p.groups))
     deadlines_fired = int(sum(d.get("timeouts", 0) for r in records for d in r.diags.values()))
     by_reason = stats.get("bad_messages_by_reason")
     if by_reason is None:  # agents in other processes: their counters ride in the commands' diagnostics
@@ -284,6 +286,9 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),
                        "fallback_steps": fallbacks,
+                       "answers": answers,
+                       "answers_by_robot": answers_by_robot,
+                       "rounds_per_step": _rounds_per_step(records),
                        "bad_messages_by_reason": dict(by_reason),
                        "disconnected_steps_global": sum(1 for r in records
                                                         if r.metrics.lambda2 <= DISCONNECTED_TOL),
@@ -307,6 +312,36 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
     if p.opts.figures and records:
         render_figures(p, records)
     return summary
+
+
+ANSWERS = ("certified", "uncertified", "deadline", "anchored", "other", "missing")
+"""How a robot's command of a step was obtained (summary.json ``answers``, docs/algorithms.md "The certified
+answer"): the split ledger's answer satisfying its shares (certified) or not (uncertified), an answer cut short
+by the step budget (deadline; also counted as certified or uncertified), the anchored split without a ledger,
+anything else (own copy, nominal methods), or no command at all (missing: the sim's u = 0 stand-in)."""
+
+
+def answer_counts(records: list[StepRecord], n: int) -> tuple[dict[str, int], dict[str, dict[str, int]]]:
+    """Robot-steps per answer kind, in total and per robot (keys are robot ids as strings, for JSON)."""
+    per = {r: dict.fromkeys(ANSWERS, 0) for r in range(n)}
+    for rec in records:
+        for r in rec.missing:
+            per[r]["missing"] += 1
+        for r, d in rec.diags.items():
+            kind = "certified" if d.get("certified") else "uncertified" if d.get("uncertified") else \
+                "anchored" if d.get("anchored") else "other"
+            per[int(r)][kind] += 1
+            if d.get("deadline_answer"):
+                per[int(r)]["deadline"] += 1
+    total = {k: sum(c[k] for c in per.values()) for k in ANSWERS}
+    return total, {str(r): c for r, c in per.items()}
+
+
+def _rounds_per_step(records: list[StepRecord]) -> dict[str, float | None]:
+    """Message rounds of a step (1 beacon + tree + C-ADMM, the most any robot used): median and max."""
+    per = [max((1 + d.get("tree_rounds", 0) + d.get("admm_rounds", 0) for d in r.diags.values()), default=0)
+           for r in records if r.diags]
+    return {"median": _median([float(v) for v in per]), "max": float(max(per)) if per else None}
 
 
 def _faults_json(plan: FaultPlan) -> dict[str, Any] | None:

@@ -85,7 +85,8 @@ def instances() -> dict[tuple[int, int], tuple[ControlConfig, RowSet, F, F]]:
 def test_admm_matches_central_qp(instances: dict[tuple[int, int], tuple[ControlConfig, RowSet, F, F]],
                                  variant: AdmmVariant, n: int, seed: int) -> None:
     cfg, rows, u_nom, u_star = instances[(n, seed)]
-    res = run_sync(cfg_for(cfg, variant, admm_delta_mps=0.0, admm_anchored=False), rows, u_nom, max_iter=200)
+    res = run_sync(cfg_for(cfg, variant, admm_delta_mps=0.0, admm_certified=False, admm_anchored=False), rows,
+                   u_nom, max_iter=200)
     assert np.abs(res.u - u_star).max() <= 1e-3
     assert res.residual[-1] <= 1e-2 * res.residual[0]
     assert res.status == "converged"
@@ -104,7 +105,8 @@ def test_anchored_split_is_exactly_feasible(instances: dict[tuple[int, int], tup
     """
     cfg, rows, u_nom, u_star = instances[(n, seed)]
     delta = 0.005
-    res = run_sync(cfg_for(cfg, variant, admm_delta_mps=delta, admm_anchored=True), rows, u_nom, max_iter=200)
+    res = run_sync(cfg_for(cfg, variant, admm_delta_mps=delta, admm_certified=False, admm_anchored=True), rows,
+                   u_nom, max_iter=200)
     assert res.status == "converged"
     assert all(r.applied == "anchored" for r in res.results)
     pair, single = rows.residuals(res.u)
@@ -218,8 +220,8 @@ def test_one_exchange_dual_invariant_survives_one_sided_loss(small: tuple[Contro
     def drop(s: int, r: int, k: int) -> bool:  # only i -> j with i < j, in a fifth of the early rounds
         return s < r and k < 60 and bool(np.random.default_rng([3, s, r, k]).random() < 0.2)
 
-    res = run_sync(cfg_for(cfg, "one-exchange", admm_delta_mps=0.0, admm_anchored=False), rows, u_nom,
-                   max_iter=200, drop=drop)
+    res = run_sync(cfg_for(cfg, "one-exchange", admm_delta_mps=0.0, admm_certified=False, admm_anchored=False), rows,
+                   u_nom, max_iter=200, drop=drop)
     assert np.abs(res.u - u_star).max() <= 1e-3
 
 
@@ -227,7 +229,7 @@ def test_warm_start_from_the_same_problem_starts_converged(small: tuple[ControlC
     cfg, rows, u_nom = small
     u_star, _ = central(cfg, rows, u_nom)
     for variant in VARIANTS:
-        c = cfg_for(cfg, variant, admm_delta_mps=0.0, admm_anchored=False)
+        c = cfg_for(cfg, variant, admm_delta_mps=0.0, admm_certified=False, admm_anchored=False)
         first = run_sync(c, rows, u_nom, max_iter=200)
         again = run_sync(c, rows, u_nom, max_iter=3, warm=first.warm())
         assert np.abs(again.trajectory()[0] - u_star).max() <= 1e-4
@@ -314,7 +316,7 @@ def test_packets_without_duals_fall_back_to_plain_one_exchange(small: tuple[Cont
     """A shell that does not carry ``duals`` gets 6.7 as written (owner accumulates its link terms)."""
     cfg, rows, u_nom = small
     u_star, _ = central(cfg, rows, u_nom)
-    c = cfg_for(cfg, "one-exchange", admm_delta_mps=0.0, admm_anchored=False, admm_max_iter=200)
+    c = cfg_for(cfg, "one-exchange", admm_delta_mps=0.0, admm_certified=False, admm_anchored=False, admm_max_iter=200)
     n = u_nom.shape[0]
     problems = [LocalProblem.from_rows(i, rows, u_nom[i]) for i in range(n)]
     agents = [AdmmAgent(c, lp, {v: u_nom[v] for v in (i, *lp.partners)}) for i, lp in enumerate(problems)]

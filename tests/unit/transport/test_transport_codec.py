@@ -306,11 +306,11 @@ def test_every_decoder_path_with_context_only_ever_raises_decode_error(msg: Mess
 
 def _obs_wire() -> dict[str, Any]:
     msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4)
-    return {"type": "obs", "v": 2, **msg.to_wire()}
+    return {"type": "obs", "v": 3, **msg.to_wire()}
 
 
 def _radio_wire() -> dict[str, Any]:
-    return {"type": "radio", "v": 2, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
+    return {"type": "radio", "v": 3, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
 
 
 def _set(field: str, value: object) -> Callable[[dict[str, Any]], None]:
@@ -356,8 +356,9 @@ def _delete(field: str) -> Callable[[dict[str, Any]], None]:
         (_delete("target"), "missing_field"),
         (_set("extra", 1), "unknown_field"),
         (_set("v", 1), "bad_version"),
-        (_set("v", 3), "bad_version"),
-        (_set("v", "2"), "bad_version"),
+        (_set("v", 2), "bad_version"),
+            (_set("v", 4), "bad_version"),
+        (_set("v", "3"), "bad_version"),
         (_set("v", True), "bad_version"),
         (_delete("v"), "bad_version"),
         (_set("type", "teleport"), "unknown_type"),
