@@ -57,6 +57,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     _add_pacing_args(p)
     p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
                    help="override one [control] value of the scenario (VALUE is JSON), repeatable")
+    _add_budget_arg(p)
     z = p.add_argument_group("zenoh transport")
     z.add_argument("--agents-per-process", type=int, default=None, metavar="P",
                    help="robots per agent process (default: the swarm in max(4, CPU cores) processes; 1 = one "
@@ -106,6 +107,14 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
                    help="per-round deadline of the agents (default 30000: never fires in lockstep)")
     p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
                    help="override one [control] value of the scenario (VALUE is JSON), repeatable")
+    _add_budget_arg(p)
+
+
+def _add_budget_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--step-budget-ms", type=float, default=None, metavar="MS",
+                   help="real-time budget of a step from the measurement's arrival: when it runs out each robot "
+                   "answers with its certified deadline answer (docs/algorithms.md); the lockstep budget in "
+                   "rounds is --control step_round_budget=R")
 
 
 def _add_net_args(p: argparse.ArgumentParser, mode: bool = True) -> None:
@@ -222,14 +231,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--workers", "--jobs", dest="workers", type=int, default=1, metavar="W",
                        help="safety, reliability: runs in W parallel processes (safety reuses complete run "
                             "directories under runs/bench-safety; default 1)")
-    bench.add_argument("--steps", type=int, default=250, help="reliability: steps per run (default 250)")
+    bench.add_argument("--steps", type=int, default=None,
+                       help="reliability, admm --online: steps per run (default 250, 60)")
+    bench.add_argument("--online", action="store_true",
+                       help="admm: closed-loop dec-lct per C-ADMM budget K against central-lct (bench_online.py): "
+                       "perturbation ratio, rows violated, margins, lambda2, rounds per step")
+    bench.add_argument("--ks", default=None, metavar="K,K,...",
+                       help="admm --online: the budgets (default 2,4,6,8,12,16,24,40)")
     bench.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
     bench.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
-    bench.add_argument("--scenario", default="paper48",
+    bench.add_argument("--scenario", default=None,
                        help="reliability: scenario name or TOML path (default paper48; paper48-kf is the "
-                       "collision-free one)")
-    bench.add_argument("--out", type=Path, default=Path("runs/bench-reliability"),
-                       help="reliability: where the run directories go")
+                       "collision-free one); admm --online: comma list (default paper48,paper48-kf)")
+    bench.add_argument("--out", type=Path, default=None,
+                       help="reliability, admm --online: where the run directories go (default "
+                       "runs/bench-reliability, runs/bench-online)")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
                           description="dec-lct with one agent process per robot over Zenoh on loopback (or "
                           "--transport memory), then every other method in memory, then the comparison table.")
@@ -300,7 +316,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                           jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
                           progress=not args.quiet, round_timeout_ms=round_timeout_ms,
                           control_overrides=_control(args.control), realtime_hz=args.realtime,
-                          step_deadline_s=args.step_deadline_s, kills=kills, partitions=tuple(args.partition))
+                          step_deadline_s=args.step_deadline_s, kills=kills, partitions=tuple(args.partition),
+                          step_budget_ms=args.step_budget_ms)
         if args.transport == "memory":
             summary = run_memory(opts)
         else:
@@ -396,7 +413,8 @@ def _run_role(args: argparse.Namespace) -> int:
     common = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                         seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
                         transport="zenoh", round_timeout_ms=args.round_timeout_ms,
-                        control_overrides=_control(args.control), realtime_hz=getattr(args, "realtime", None))
+                        control_overrides=_control(args.control), realtime_hz=getattr(args, "realtime", None),
+                        step_budget_ms=args.step_budget_ms)
     if args.cmd == "sim":
         from swarm_agents.runtime.sim_node import run_sim_node
 
@@ -477,6 +495,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.bench_core import bench_core
 
         print(bench_core(quick=args.quick))
+    elif args.what == "admm" and args.online:
+        from swarm_agents.runtime import bench_online as onl
+
+        try:
+            ks = onl.KS if args.ks is None else tuple(int(k) for k in args.ks.split(","))
+        except ValueError:
+            print(f"swarm bench: error: --ks: a comma list of integers, got {args.ks!r}", file=sys.stderr)
+            return 2
+        if not ks or min(ks) < 1 or args.workers < 1:
+            print("swarm bench: error: --ks must be >= 1 each and --jobs >= 1", file=sys.stderr)
+            return 2
+        scen = onl.SCENARIOS if args.scenario is None else tuple(args.scenario.split(","))
+        print(onl.bench_online(ks, scen, seeds=args.seeds or 3, steps=args.steps or 60,
+                               out=args.out or Path("runs/bench-online"), jobs=args.workers))
     elif args.what == "admm":
         from swarm_agents.runtime.bench_admm import bench_admm
 
@@ -495,7 +527,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "reliability":
         from swarm_agents.runtime import bench_reliability as rel
 
-        return rel.run_checked(args.seeds or 3, args.steps, args.plans, args.out, args.scenario, args.robots,
+        return rel.run_checked(args.seeds or 3, args.steps or 250, args.plans,
+                               args.out or Path("runs/bench-reliability"), args.scenario or "paper48", args.robots,
                                args.workers)
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime

@@ -31,7 +31,7 @@ from .ctl import FAULTS, follow_faults
 from .host import AgentHost, RobotIO
 from .node import NetOptions, format_ids, open_zenoh
 from .planner_node import PlannerNode
-from .run import RunError, RunOptions, load, lockstep, make_cores
+from .run import RunError, RunOptions, budget_ns, load, lockstep, make_cores
 
 log = logging.getLogger("swarm_agents.agent_node")
 STOP = "stop"
@@ -121,7 +121,7 @@ async def run_robot_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
             io.pose_key(r), io.cmd_key(r)
     except ValueError as exc:
         raise RunError(f"--pose-key/--cmd-key: {exc}") from None
-    timing = AgentTiming(round_timeout_ns=int(slot_ms * 1e6), early_close=True)
+    timing = AgentTiming(round_timeout_ns=int(slot_ms * 1e6), early_close=True, step_budget_ns=budget_ns(opts))
     cores = [AgentCore(r, p.groups[r], n, p.cfg, "dec-lct", timing) for r in ids]
     zt = await open_zenoh(net)
     host: AgentHost | None = None

@@ -323,6 +323,8 @@ def experiment_argv(opts: RunOptions) -> list[str]:
             out += [flag, str(value)]
     for key, value in opts.control_overrides:
         out += ["--control", f"{key}={json.dumps(value)}"]
+    if opts.step_budget_ms is not None:
+        out += ["--step-budget-ms", repr(opts.step_budget_ms)]
     return out
 
 

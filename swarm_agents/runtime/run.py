@@ -71,6 +71,8 @@ class RunOptions:
     step_deadline_s: float = 60.0
     kills: tuple[tuple[int, int], ...] = ()
     """(robot id, step): the robot dies at the start of that step (memory: see the module docstring)."""
+    step_budget_ms: float | None = None
+    """Real-time budget of a step (``AgentTiming.step_budget_ns``); None: none."""
     partitions: tuple[str, ...] = ()
     """Partition specs (``"0,1|2,3@10-40"``, :meth:`Partition.parse`) for the agent-to-agent fault layer."""
 
@@ -130,6 +132,8 @@ def load(opts: RunOptions) -> Prepared:
         raise RunError(f"--{str(exc).replace('_', '-')}") from None
     if not opts.round_timeout_ms > 0:
         raise RunError(f"--round-timeout-ms: must be > 0, got {opts.round_timeout_ms}")
+    if opts.step_budget_ms is not None and not opts.step_budget_ms > 0:
+        raise RunError(f"--step-budget-ms: must be > 0, got {opts.step_budget_ms}")
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = opts.out or Path("runs") / f"{scenario.name}-{opts.method}-s{opts.seed}-{stamp}"
     return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults)
@@ -145,8 +149,13 @@ def lockstep(p: Prepared) -> bool:
     return p.opts.realtime_hz is None
 
 
+def budget_ns(opts: RunOptions) -> int | None:
+    return None if opts.step_budget_ms is None else int(opts.step_budget_ms * 1e6)
+
+
 def make_cores(p: Prepared, rids: list[int]) -> list[AgentCore]:
-    timing = AgentTiming(round_timeout_ns=int(p.opts.round_timeout_ms * 1e6), early_close=not lockstep(p))
+    timing = AgentTiming(round_timeout_ns=int(p.opts.round_timeout_ms * 1e6), early_close=not lockstep(p),
+                         step_budget_ns=budget_ns(p.opts))
     return [AgentCore(r, p.groups[r], len(p.groups), p.cfg, p.opts.method, timing) for r in rids]
 
 

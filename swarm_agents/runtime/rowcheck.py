@@ -1,0 +1,87 @@
+"""Rows violated by a run's applied commands, rebuilt centrally from its recording (docs/algorithms.md, "The
+certified answer").
+
+For every recorded step the central problem is rebuilt from what the robots reported: each command's estimate
+(``est_x``, ``est_y``, ``est_c..`` in its diagnostics), the radio of that step (true positions before the step,
+``pairs_within`` R_c: the sim's own radio model, without link loss), the pairs measured within R_c among those
+links (the safety pairs) and the recorded tree edges, with :func:`problem.build_rows`, the row builder the
+central planner uses. The applied commands are then evaluated on every pair and obstacle row.
+
+Rows the robots could not both hold (a neighbour that did not hear the other, a tree edge only one end
+enforced) are counted too: this is the reference, not the robots' own view. On a perfect channel the two agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_server.radio import pairs_within
+from sim_server.recording import read_recording
+from sim_server.scenario import Scenario
+from sim_server.world import World
+from swarm_agents.core import problem
+from swarm_agents.core.config import ControlConfig, MethodSpec
+
+F = NDArray[np.float64]
+TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class RowCheck:
+    """Per run: steps checked, pair and obstacle rows violated (value < -1e-9) summed over steps, the steps
+    with any violation, the worst row value, and the violated rows all of whose robots reported a certified
+    answer (diagnostic ``certified``; 0 unless the certificate itself failed)."""
+
+    steps: int
+    pair_rows_violated: int
+    obstacle_rows_violated: int
+    steps_with_violation: int
+    worst: float
+    certified_rows_violated: int = 0
+
+
+def _estimates(diags: dict[int, dict[str, float | int]], n: int) -> tuple[F, F, NDArray[np.bool_]]:
+    x = np.full((n, 2), np.nan)
+    c = np.tile(np.eye(2), (n, 1, 1))
+    have = np.zeros(n, dtype=bool)
+    for r, d in diags.items():
+        if "est_x" not in d:
+            continue
+        x[r] = (d["est_x"], d["est_y"])
+        c[r] = ((d["est_cxx"], d["est_cxy"]), (d["est_cxy"], d["est_cyy"]))
+        have[r] = True
+    return x, c, have
+
+
+def check_run(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int, method: str = "dec-lct") -> RowCheck:
+    """Rebuild every recorded step's rows and count those the applied commands violate."""
+    if scenario.radio.link_loss > 0:
+        raise ValueError(f"{scenario.name}: radio.link_loss > 0, the radio of a step cannot be rebuilt")
+    rec = read_recording(run_dir)
+    spec = MethodSpec.for_method("central-lct" if method == "dec-lct" else method, cfg)
+    truth_before = World(scenario, seed=seed).positions
+    n = truth_before.shape[0]
+    pair_bad = single_bad = bad_steps = cert_bad = 0
+    worst = np.inf
+    for st in rec.steps:
+        x, c, have = _estimates(st["diags"], n)
+        ij, _ = pairs_within(truth_before, scenario.radio.range_m)
+        links = [(int(a), int(b)) for a, b in ij if have[a] and have[b]]
+        safety = problem.candidate_edges(np.nan_to_num(x), cfg.r_comm_m, links)
+        tree = [(min(a, b), max(a, b)) for a, b in st["edges"] if have[a] and have[b]]
+        robots = [r for r in range(n) if have[r]]
+        rows = problem.build_rows(cfg, spec, np.nan_to_num(x), c, safety, sorted(set(tree)), robots=robots)
+        pv, sv = rows.residuals(st["u"])
+        nb_pair, nb_single = int((pv < -TOL).sum()), int((sv < -TOL).sum())
+        cert = np.array([bool(st["diags"].get(r, {}).get("certified", 0)) for r in range(n)], dtype=bool)
+        cert_bad += int(((pv < -TOL) & cert[rows.pi] & cert[rows.pj]).sum() + ((sv < -TOL) & cert[rows.si]).sum())
+        pair_bad += nb_pair
+        single_bad += nb_single
+        bad_steps += int(nb_pair + nb_single > 0)
+        worst = min(worst, float(pv.min(initial=np.inf)), float(sv.min(initial=np.inf)))
+        truth_before = st["truth"]
+    return RowCheck(len(rec.steps), pair_bad, single_bad, bad_steps, worst, cert_bad)
