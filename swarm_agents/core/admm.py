@@ -123,17 +123,6 @@ _ZERO2 = np.zeros(2)
 _ZERO2.setflags(write=False)
 
 
-def _gift_vector(v: object) -> F | None:
-    """A partner's gift announcement as a float64 vector, or None when absent or not a flat vector."""
-    if v is None:
-        return None
-    try:
-        out = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    return out if out.ndim == 1 else None
-
-
 def _sq(v: F) -> float:
     return float(v[0] * v[0] + v[1] * v[1])
 
@@ -382,6 +371,7 @@ class AdmmAgent:
         omitted: list[int] = []
         me = self.rid
         accepted: list[AdmmPacket] = []
+        gifts: list[tuple[int, object]] = []
         seen, slot, expected = self._seen, self._slot, self._expected_phase(cur)
         for p in self.problem.partners:
             pkt = packets.get(p)
@@ -394,7 +384,7 @@ class AdmmAgent:
                 self.rejected += 1
                 continue
             if self._ledger is not None:
-                self._ledger.receive(p, _gift_vector(pkt.gifts.get(me)))
+                gifts.append((p, pkt.gifts.get(me)))
             if pkt.done:
                 for_me = pkt.copies.get(me)
                 vals = _as_block([pkt.own] if for_me is None else [pkt.own, for_me])
@@ -414,6 +404,8 @@ class AdmmAgent:
                 omitted.append(p)
                 continue
             accepted.append(pkt)
+        if gifts and self._ledger is not None:
+            self._ledger.receive_many(gifts)
         if not accepted:
             return set(), omitted
         targets: tuple[str, ...]

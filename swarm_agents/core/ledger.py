@@ -39,7 +39,7 @@ Kept out: the ADMM iteration (:mod:`admm`), which rows exist (:mod:`problem`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import daqp
 import numpy as np
@@ -78,6 +78,8 @@ class SplitLedger:
         self._f = -2.0 * problem.u_nom
         self._m = m
         self._slices = {p: problem.rows_of(p) for p in problem.partners}
+        self._partner_list = list(problem.partners)
+        self._lengths = [sl.stop - sl.start for sl in self._slices.values()]
         self._point: F | None = None  # the last point found inside our shares (the gift QP's reference)
         # the gift QP's constraint matrix with a gift column for every pair row (a call takes the columns it
         # needs): row r of a pair row is a_own^T u - g_r
@@ -115,6 +117,21 @@ class SplitLedger:
             self.rejected += 1
             return
         np.maximum(self.received[s], gifts, out=self.received[s])
+
+    def receive_many(self, announcements: Sequence[tuple[int, object]]) -> None:
+        """:meth:`receive` for a round's packets, (partner, gifts) in partner order. When every partner sent
+        a vector of the right length, all are taken in one vector operation."""
+        if len(announcements) == len(self._slices) and all(
+                type(v) is np.ndarray and v.ndim == 1 for _, v in announcements):
+            vecs = [v for _, v in announcements]
+            if [p for p, _ in announcements] == self._partner_list and \
+                    [v.shape[0] for v in vecs] == self._lengths:  # type: ignore[attr-defined]
+                flat = np.concatenate(vecs) if vecs else np.zeros(0)  # type: ignore[arg-type]
+                if math.isfinite(float(flat.sum())):
+                    np.maximum(self.received, flat, out=self.received)
+                    return
+        for p, v in announcements:
+            self.receive(p, _as_vector(v))
 
     # ------------------------------------------------------------------ across steps
     def carry_over(self) -> dict[int, tuple[tuple[int, ...], F]]:
@@ -240,6 +257,17 @@ class SplitLedger:
         """Our halves a_own^T u + c (m,) at command u (tests and diagnostics)."""
         out: F = self.problem.a_own @ u + self.shares()
         return out
+
+
+def _as_vector(v: object) -> F | None:
+    """A partner's gift announcement as a float64 vector, or None when absent or not a flat vector."""
+    if v is None:
+        return None
+    try:
+        out = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return out if out.ndim == 1 else None
 
 
 def row_partner_values(problem: LocalProblem, values: Mapping[int, F]) -> F:

@@ -36,6 +36,7 @@ from swarm_agents.runtime.run import RunOptions, load, run_memory
 KS: tuple[int, ...] = (2, 4, 6, 8, 12, 16, 24, 40)
 SCENARIOS: tuple[str, ...] = ("paper48", "paper48-kf")
 REFERENCE_K = 40
+ROWCHECK_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,25 +61,36 @@ def _complete(job: Job) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     ok = s.get("steps_completed") == job.steps and s.get("seed") == job.seed and mark.get("k") == job.k
-    return {**s, "rowcheck": mark.get("rowcheck")} if ok else None
+    if not ok:
+        return None
+    if mark.get("rowcheck_version") != ROWCHECK_VERSION:  # the run is complete; only its check is older
+        mark = _check(job, mark.get("wall_s", 0.0))
+    return {**s, "rowcheck": mark["rowcheck"]}
+
+
+def _check(job: Job, wall_s: float) -> dict[str, Any]:
+    opts = job.options()
+    p = load(opts)
+    chk = check_run(job.out, p.scenario, p.cfg, job.seed, opts.method)
+    mark = {"k": job.k, "rowcheck": dataclasses.asdict(chk), "rowcheck_version": ROWCHECK_VERSION,
+            "wall_s": wall_s}
+    (job.out / "online.json").write_text(json.dumps(mark) + "\n")
+    return mark
 
 
 def _run(job: Job) -> dict[str, Any]:
     for name in ("sim_server", "swarm_agents.host"):
         logging.getLogger(name).setLevel(logging.ERROR)
     t0 = time.perf_counter()
-    opts = job.options()
-    run_memory(opts)
-    p = load(opts)
-    chk = check_run(job.out, p.scenario, p.cfg, job.seed, opts.method)
-    mark = {"k": job.k, "rowcheck": dataclasses.asdict(chk), "wall_s": time.perf_counter() - t0}
-    (job.out / "online.json").write_text(json.dumps(mark) + "\n")
+    run_memory(job.options())
+    mark = _check(job, time.perf_counter() - t0)
     s: dict[str, Any] = json.loads((job.out / "summary.json").read_text())
     return {**s, "rowcheck": mark["rowcheck"]}
 
 
 def _violated(s: dict[str, Any]) -> int:
-    return int(s["rowcheck"]["pair_rows_violated"] + s["rowcheck"]["obstacle_rows_violated"])
+    """Rows violated at steps whose central problem is feasible (where some command satisfies every row)."""
+    return int(s["rowcheck"]["rows_violated_where_feasible"])
 
 
 def _bad(s: dict[str, Any]) -> tuple[int, int, int]:
@@ -122,8 +134,9 @@ def bench_online(ks: Sequence[int] = KS, scenarios: Sequence[str] = SCENARIOS, s
 
 def table(results: dict[tuple[str, int, int | None], dict[str, Any]], ks: Sequence[int], scenarios: Sequence[str],
           seeds: int, steps: int) -> str:
-    head = ("scenario", "K", "perturbation ratio (mean over seeds)", "max ratio", "pair rows violated",
-            "obstacle rows violated", "collisions", "negative-margin steps", "min margin", "min lambda2",
+    head = ("scenario", "K", "perturbation ratio (mean over seeds)", "max ratio", "rows violated (feasible steps)",
+            "rows violated (all)", "infeasible steps", "rows violated by certified robots", "collisions",
+            "negative-margin steps", "min margin", "min lambda2",
             "min lambda2 (subgroup)", "rounds/step (median)", "uncertified robot-steps", "deadline")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     choice: dict[str, int | None] = {}
@@ -136,8 +149,10 @@ def table(results: dict[tuple[str, int, int | None], dict[str, Any]], ks: Sequen
                 continue
             cen = [results[(sc, s, None)] for s in range(seeds) if (sc, s, k) in results]
             ratios = [r["mean_perturbation"] / c["mean_perturbation"] for r, c in zip(runs, cen, strict=True)]
-            pair = sum(r["rowcheck"]["pair_rows_violated"] for r in runs)
-            obst = sum(r["rowcheck"]["obstacle_rows_violated"] for r in runs)
+            feas = sum(_violated(r) for r in runs)
+            every = sum(r["rowcheck"]["pair_rows_violated"] + r["rowcheck"]["obstacle_rows_violated"] for r in runs)
+            infeasible = sum(r["rowcheck"]["infeasible_steps"] for r in runs)
+            cert_bad = sum(r["rowcheck"]["certified_rows_violated"] for r in runs)
             bad = [_bad(r) for r in runs]
             margins = [r["min_safety_margin"] for r in runs if r.get("min_safety_margin") is not None]
             l2 = [r["min_lambda2"] for r in runs if r.get("min_lambda2") is not None]
@@ -146,8 +161,9 @@ def table(results: dict[tuple[str, int, int | None], dict[str, Any]], ks: Sequen
             ans = [r.get("answers", {}) for r in runs]
             mean_ratio = sum(ratios) / len(ratios)
             lines.append("| " + " | ".join([
-                sc, "central-lct" if k is None else str(k), f"{mean_ratio:.4f}", f"{max(ratios):.4f}", str(pair),
-                str(obst), str(sum(b[0] for b in bad)), str(sum(b[1] for b in bad)),
+                sc, "central-lct" if k is None else str(k), f"{mean_ratio:.4f}", f"{max(ratios):.4f}", str(feas),
+                str(every), str(infeasible), "-" if k is None else str(cert_bad), str(sum(b[0] for b in bad)),
+                str(sum(b[1] for b in bad)),
                 f"{min(margins):+.4f}" if margins else "-", f"{min(l2):.4f}" if l2 else "-",
                 f"{min(l2s):.4f}" if l2s else "-",
                 "-" if k is None else "/".join(f"{v:g}" for v in rps if v is not None) or "-",
@@ -157,11 +173,13 @@ def table(results: dict[tuple[str, int, int | None], dict[str, Any]], ks: Sequen
             if k is not None and len(runs) == seeds:
                 no_worse = all(all(b[i] <= max(rb[i] for rb in ref_bad) for i in range(3)) for b in bad) \
                     if ref_bad else False
-                rows_k.append((k, pair + obst == 0 and mean_ratio <= 1.02 and no_worse))
+                rows_k.append((k, feas == 0 and mean_ratio <= 1.02 and no_worse))
         choice[sc] = next((k for k, ok in sorted(rows_k) if ok), None)
     lines.append("")
-    lines.append(f"{seeds} seed(s), {steps} steps, in memory, perfect channel. Default-K rule (smallest K with no "
-                 "violated row, ratio <= 1.02, and no collision / negative-margin / lambda2 = 0 step beyond "
-                 f"K = {REFERENCE_K}'s): " + ", ".join(f"{sc}: {'none' if k is None else k}"
+    lines.append(f"{seeds} seed(s), {steps} steps, in memory, perfect channel. Rows are rebuilt centrally per step; "
+                 "'infeasible steps' have no command satisfying every row (the central QP needs slack there). "
+                 "Default-K rule (smallest K with no violated row at a feasible step, ratio <= 1.02, and no "
+                 f"collision / negative-margin / lambda2 = 0 step beyond K = {REFERENCE_K}'s): "
+                 + ", ".join(f"{sc}: {'none' if k is None else k}"
                                                       for sc, k in choice.items()))
     return "\n".join(lines)

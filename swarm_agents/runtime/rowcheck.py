@@ -13,6 +13,7 @@ enforced) are counted too: this is the reference, not the robots' own view. On a
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,11 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_server.radio import pairs_within
-from sim_server.recording import read_recording
+from sim_server.recording import RecordedStep, read_recording
 from sim_server.scenario import Scenario
 from sim_server.world import World
 from swarm_agents.core import problem
 from swarm_agents.core.config import ControlConfig, MethodSpec
+from swarm_agents.core.problem import RowSet
+from swarm_agents.core.qp import CentralQp
 
 F = NDArray[np.float64]
 TOL = 1e-9
@@ -33,8 +36,10 @@ TOL = 1e-9
 @dataclass(frozen=True)
 class RowCheck:
     """Per run: steps checked, pair and obstacle rows violated (value < -1e-9) summed over steps, the steps
-    with any violation, the worst row value, and the violated rows all of whose robots reported a certified
-    answer (diagnostic ``certified``; 0 unless the certificate itself failed)."""
+    with any violation, the worst row value, the violated rows all of whose robots reported a certified
+    answer (diagnostic ``certified``; 0 unless the certificate itself failed), the steps with a violated row
+    whose rebuilt central QP has no feasible point (CentralQp needs slack: no command can satisfy every row),
+    and the rows violated at the other steps."""
 
     steps: int
     pair_rows_violated: int
@@ -42,6 +47,8 @@ class RowCheck:
     steps_with_violation: int
     worst: float
     certified_rows_violated: int = 0
+    infeasible_steps: int = 0
+    rows_violated_where_feasible: int = 0
 
 
 def _estimates(diags: dict[int, dict[str, float | int]], n: int) -> tuple[F, F, NDArray[np.bool_]]:
@@ -57,16 +64,16 @@ def _estimates(diags: dict[int, dict[str, float | int]], n: int) -> tuple[F, F, 
     return x, c, have
 
 
-def check_run(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int, method: str = "dec-lct") -> RowCheck:
-    """Rebuild every recorded step's rows and count those the applied commands violate."""
+def rebuilt_steps(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int,
+                  method: str = "dec-lct") -> Iterator[tuple[RecordedStep, RowSet, NDArray[np.bool_]]]:
+    """Every recorded step with the central problem's rows rebuilt from it and the robots that reported an
+    estimate (see the module docstring)."""
     if scenario.radio.link_loss > 0:
         raise ValueError(f"{scenario.name}: radio.link_loss > 0, the radio of a step cannot be rebuilt")
     rec = read_recording(run_dir)
     spec = MethodSpec.for_method("central-lct" if method == "dec-lct" else method, cfg)
     truth_before = World(scenario, seed=seed).positions
     n = truth_before.shape[0]
-    pair_bad = single_bad = bad_steps = cert_bad = 0
-    worst = np.inf
     for st in rec.steps:
         x, c, have = _estimates(st["diags"], n)
         ij, _ = pairs_within(truth_before, scenario.radio.range_m)
@@ -75,6 +82,18 @@ def check_run(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int, 
         tree = [(min(a, b), max(a, b)) for a, b in st["edges"] if have[a] and have[b]]
         robots = [r for r in range(n) if have[r]]
         rows = problem.build_rows(cfg, spec, np.nan_to_num(x), c, safety, sorted(set(tree)), robots=robots)
+        yield st, rows, have
+        truth_before = st["truth"]
+
+
+def check_run(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int, method: str = "dec-lct") -> RowCheck:
+    """Rebuild every recorded step's rows and count those the applied commands violate."""
+    pair_bad = single_bad = bad_steps = cert_bad = steps = infeasible = feasible_bad = 0
+    worst = np.inf
+    qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
+    for st, rows, have in rebuilt_steps(run_dir, scenario, cfg, seed, method):
+        n = st["u"].shape[0]
+        steps += 1
         pv, sv = rows.residuals(st["u"])
         nb_pair, nb_single = int((pv < -TOL).sum()), int((sv < -TOL).sum())
         cert = np.array([bool(st["diags"].get(r, {}).get("certified", 0)) for r in range(n)], dtype=bool)
@@ -83,5 +102,9 @@ def check_run(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: int, 
         single_bad += nb_single
         bad_steps += int(nb_pair + nb_single > 0)
         worst = min(worst, float(pv.min(initial=np.inf)), float(sv.min(initial=np.inf)))
-        truth_before = st["truth"]
-    return RowCheck(len(rec.steps), pair_bad, single_bad, bad_steps, worst, cert_bad)
+        if nb_pair + nb_single:
+            if qp.solve(rows, np.where(have[:, None], st["u_nom"], 0.0)).status == "optimal":
+                feasible_bad += nb_pair + nb_single
+            else:
+                infeasible += 1
+    return RowCheck(steps, pair_bad, single_bad, bad_steps, worst, cert_bad, infeasible, feasible_bad)
