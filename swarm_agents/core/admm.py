@@ -598,6 +598,10 @@ class AdmmAgent:
     def _finish_with_ledger(self, ledger: SplitLedger, *, interrupted: bool = False) -> None:
         u, certified = ledger.answer()
         applied: Applied = "certified" if certified else "uncertified"
+        if not certified and self.cfg.admm_uncertified == "iterate" and self._iter > 0 \
+                and self._local_status != "failed":
+            u = self._own.copy()  # no split can certify this state yet: C-ADMM's own iterate, closer to the joint
+            #                       least-violating answer than a least-violating answer of our shares alone
         self._result = self._make_result(u, applied, tuple(self._half), interrupted=interrupted)
 
     def _make_result(self, u: F, applied: Applied, half: tuple[int, ...], *, interrupted: bool = False) -> AdmmResult:

@@ -18,6 +18,7 @@ RowFamily = Literal["certified", "faithful", "deterministic"]
 Estimator = Literal["raw", "kalman"]
 AdmmVariant = Literal["one-exchange", "two-exchange"]
 LocalSolver = Literal["daqp", "osqp"]
+UncertifiedAnswer = Literal["iterate", "least-violating"]
 
 METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
 
@@ -74,6 +75,9 @@ class ControlConfig:
     admm_anchored: bool = True
     # apply the command of the split ledger (ledger.py): every pair row's halves provably sum to the row
     admm_certified: bool = True
+    # when the ledger's shares are infeasible (no certificate): "iterate" applies C-ADMM's own iterate,
+    # "least-violating" the slack solution over the robot's shares (docs/algorithms.md, "The certified answer")
+    admm_uncertified: UncertifiedAnswer = "iterate"
     admm_relaxation: float | None = None  # over-relaxation alpha in (0, 2); None: per-variant default (admm.py)
     admm_warm_duals: bool = True
     local_solver: LocalSolver = "daqp"
@@ -105,6 +109,8 @@ class ControlConfig:
         if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
                 abs(sum(self.eps_split) - 1.0) > 1e-9:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.admm_uncertified not in ("iterate", "least-violating"):
+            raise ConfigError(f"admm_uncertified: iterate or least-violating, got {self.admm_uncertified!r}")
         if self.step_round_budget < 0 or self.step_round_budget in (1, 2):
             raise ConfigError("step_round_budget: 0 (no budget) or at least 3 (the beacon, a tree round and the "
                               f"final C-ADMM round), got {self.step_round_budget}")

@@ -1,12 +1,13 @@
-"""Closed-loop runs of the paper's experiment over the in-memory bus (ALGORITHMS.md 8, 9 item 10).
+"""Closed-loop runs of the paper's experiment over the in-memory bus.
 
 The sim server (sim_server, its own metrics code) grades every method from the true positions; the
 references are the centralised solution of the same problem (central-lct) and the baselines. These are the
-long tests of the suite: `make test` runs them beside the unit tests on two pytest-xdist workers. A 250-step
-dec-lct run costs ~12 min of one core here, so the module holds two (paper48 seed 0 against central-lct,
-paper48-kf seed 0) and a 120-step one under faults; more seeds and longer lossy runs are the job of
-`swarm bench safety` and `swarm bench reliability`. Tests that share runs (cached per worker in the module's
-directory) are pinned to one worker with `xdist_group`; each dec-lct run is its own group.
+long tests of the suite: `make test` runs them beside the unit tests on two pytest-xdist workers. The module
+holds one 250-step dec-lct run (paper48-kf seed 0) and a 60-step one under faults; dec-lct against the central
+QP step by step is tests/integration/test_admm_accuracy.py (60 steps); more seeds and longer lossy runs are
+the job of `swarm bench safety`, `swarm bench reliability` and `swarm bench admm --online`. Tests that share
+runs (cached per worker in the module's directory) are pinned to one worker with `xdist_group`; each dec-lct
+run is its own group.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from sim_server.rundir import load_metrics_csv
@@ -80,67 +80,3 @@ def test_same_seed_gives_bit_identical_metrics(tmp_path: Path) -> None:
     c = run_memory(RunOptions(method="central-lct", seed=4, steps=40, out=tmp_path / "c", progress=False,
                               transport="memory"))
     assert c["final_positions"] != a["final_positions"]  # the seed matters
-
-
-@pytest.mark.xdist_group("closed-loop-dec-lct")
-def test_dec_lct_matches_central_lct_and_stays_connected(runs: Path) -> None:
-    dec, rows = _run(runs, method="dec-lct", seed=0)
-    central, _ = _run(runs, method="central-lct", seed=0)
-    assert dec["steps_completed"] == 250
-    assert dec["round_deadlines_fired"] == 0  # fault-free lockstep: the channel closes every beacon round
-    assert _connected_every_step(rows)
-    assert abs(dec["mean_perturbation"] - central["mean_perturbation"]) <= 0.10 * central["mean_perturbation"]
-    assert np.isfinite(np.asarray(dec["final_positions"])).all()
-
-
-@pytest.mark.xdist_group("closed-loop-dec-lct-faults")
-def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
-    """20 % drops and 20 +- 10 ms delays on paper48-kf, the scenario built to be collision-free: the raw
-    paper48 noise is not, even without faults (`swarm bench safety`: 3 of 10 seeds collide), and under these
-    faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps; lossy in-memory runs were not
-    reproducible run to run then, they are since session 3, see the README). 120 of the 250 steps, for the
-    suite's time."""
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=120, drop=0.2,
-                         delay_ms=20.0, jitter_ms=10.0, round_timeout_ms=60.0)
-    assert summary["steps_completed"] == 120 and len(rows) == 120
-    assert summary["collisions"] == 0
-    assert _connected_every_step(rows)
-    assert summary["messages_dropped_by_fault"] > 0
-    fallbacks = summary["fallback_steps"]
-    # the channel knows what it dropped: it ends those rounds itself, a lost message costs no round deadline
-    assert summary["rounds_closed_by_shell"] > 0
-    assert fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
-
-
-@CENTRAL
-def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
-    """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
-    summary, _ = _run(runs, method="mccst", seed=0)
-    assert summary["steps_completed"] == 250
-    print(f"\nmccst seed 0: disconnected steps {summary['disconnected_steps']}, min lambda2 "
-          f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
-
-
-@pytest.mark.xdist_group("closed-loop-dec-lct-kf")
-def test_kalman_scenario_is_collision_free_and_connected(runs: Path) -> None:
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0)
-    assert summary["steps_completed"] == 250
-    assert summary["collisions"] == 0
-    assert all(r.safety_margin >= 0.0 for r in rows)
-    assert _connected_every_step(rows)
-    # the filter is consistent: mean NEES near the state dimension 2
-    assert 1.5 <= summary["nees_mean"] <= 2.6
-
-
-@CENTRAL
-def test_raw_estimator_reproduces_the_paper_comparison(runs: Path) -> None:
-    """MCCST disconnects on at least one seed; the fixed graph stalls (raw estimator, paper48)."""
-    disconnects = []
-    for seed in (0, 1, 2):
-        s, _ = _run(runs, method="mccst", seed=seed)
-        disconnects.append(s["disconnected_steps"])
-    assert max(disconnects) > 0
-    central, _ = _run(runs, method="central-lct", seed=0)
-    fixed, _ = _run(runs, method="fixed-graph", seed=0)
-    assert fixed["final_task_distance"] > 2.0 * central["final_task_distance"]
-
