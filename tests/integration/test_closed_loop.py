@@ -80,3 +80,56 @@ def test_same_seed_gives_bit_identical_metrics(tmp_path: Path) -> None:
     c = run_memory(RunOptions(method="central-lct", seed=4, steps=40, out=tmp_path / "c", progress=False,
                               transport="memory"))
     assert c["final_positions"] != a["final_positions"]  # the seed matters
+
+
+@pytest.mark.xdist_group("closed-loop-dec-lct-faults")
+def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fallbacks(runs: Path) -> None:
+    """20 % drops and 20 +- 10 ms delays on paper48-kf, the scenario built to be collision-free: the raw
+    paper48 noise is not, even without faults (`swarm bench safety`: 3 of 10 seeds collide), and under these
+    faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps; lossy in-memory runs were not
+    reproducible run to run then, they are since session 3, see the README). 60 of the 250 steps, for the
+    suite's time: the crowded start, where the fallbacks happen."""
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=60, drop=0.2,
+                         delay_ms=20.0, jitter_ms=10.0, round_timeout_ms=60.0)
+    assert summary["steps_completed"] == 60 and len(rows) == 60
+    assert summary["collisions"] == 0
+    assert _connected_every_step(rows)
+    assert summary["messages_dropped_by_fault"] > 0
+    fallbacks = summary["fallback_steps"]
+    # the channel knows what it dropped: it ends those rounds itself, a lost message costs no round deadline
+    assert summary["rounds_closed_by_shell"] > 0
+    assert fallbacks["half_split_partners"] + fallbacks["tree_fallback"] > 0
+
+
+@CENTRAL
+def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
+    """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
+    summary, _ = _run(runs, method="mccst", seed=0)
+    assert summary["steps_completed"] == 250
+    print(f"\nmccst seed 0: disconnected steps {summary['disconnected_steps']}, min lambda2 "
+          f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
+
+
+@pytest.mark.xdist_group("closed-loop-dec-lct-kf")
+def test_kalman_scenario_is_collision_free_and_connected(runs: Path) -> None:
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0)
+    assert summary["steps_completed"] == 250
+    assert summary["collisions"] == 0
+    assert all(r.safety_margin >= 0.0 for r in rows)
+    assert _connected_every_step(rows)
+    # the filter is consistent: mean NEES near the state dimension 2
+    assert 1.5 <= summary["nees_mean"] <= 2.6
+
+
+@CENTRAL
+def test_raw_estimator_reproduces_the_paper_comparison(runs: Path) -> None:
+    """MCCST disconnects on at least one seed; the fixed graph stalls (raw estimator, paper48)."""
+    disconnects = []
+    for seed in (0, 1, 2):
+        s, _ = _run(runs, method="mccst", seed=seed)
+        disconnects.append(s["disconnected_steps"])
+    assert max(disconnects) > 0
+    central, _ = _run(runs, method="central-lct", seed=0)
+    fixed, _ = _run(runs, method="fixed-graph", seed=0)
+    assert fixed["final_task_distance"] > 2.0 * central["final_task_distance"]
+
