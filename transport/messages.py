@@ -358,7 +358,8 @@ class AdmmMsg(Message):
     second value per neighbour (duals; may be empty); ``streak`` the consecutive converged iterations;
     ``done`` whether this robot stopped iterating; ``round`` and ``phase`` (a short name such as
     ``exchange``) say where in the protocol the message belongs; ``gifts[j]`` the slack (one value per pair
-    row shared with j, in row order) this robot has given j so far this step, cumulative. On the wire
+    row shared with j, in row order) this robot has given j so far this step, cumulative; ``short`` that its
+    shares are infeasible (it needs slack from its partners). On the wire
     ``copies`` and ``aux`` are lists of ``[id, x, y]``, ``gifts`` a list of ``[id, g1, ..., gk]``.
     """
 
@@ -374,6 +375,7 @@ class AdmmMsg(Message):
     round: int = 0
     phase: str = "exchange"
     gifts: Mapping[int, FloatArray] = field(default_factory=dict)
+    short: bool = False
 
     def __post_init__(self) -> None:
         set_field(self, "rid", check_int(self.rid, "rid"))
@@ -387,13 +389,14 @@ class AdmmMsg(Message):
         set_field(self, "round", check_int(self.round, "round"))
         set_field(self, "phase", check_str(self.phase, "phase", empty_ok=False))
         set_field(self, "gifts", check_row_map(self.gifts, "gifts"))
+        set_field(self, "short", check_bool(self.short, "short"))
 
     def to_wire(self) -> dict[str, Any]:
         own = self.own
         return {"rid": self.rid, "step": self.step, "iteration": self.iteration,
                 "own": [float(own[0]), float(own[1])], "copies": vec_map_to_wire(self.copies),
                 "aux": vec_map_to_wire(self.aux), "streak": self.streak, "done": self.done, "round": self.round,
-                "phase": self.phase, "gifts": row_map_to_wire(self.gifts)}
+                "phase": self.phase, "gifts": row_map_to_wire(self.gifts), "short": self.short}
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
@@ -402,6 +405,7 @@ class AdmmMsg(Message):
             phase, done = w["phase"], w["done"]
             if fast_uint(w["rid"]) and fast_uint(w["step"]) and fast_uint(w["iteration"]) \
                     and fast_uint(w["streak"]) and fast_uint(w["round"]) and type(done) is bool \
+                    and type(w["short"]) is bool \
                     and type(phase) is str and 0 < len(phase) <= MAX_NAME_LEN:
                 own = fast_vec2(w["own"])
                 copies = fast_triples(w["copies"])
@@ -410,7 +414,7 @@ class AdmmMsg(Message):
                 if own is not None and copies is not None and aux is not None and gifts is not None:
                     return cls.unchecked(rid=w["rid"], step=w["step"], iteration=w["iteration"], own=own,
                                          copies=copies, aux=aux, streak=w["streak"], done=done, round=w["round"],
-                                         phase=phase, gifts=gifts)
+                                         phase=phase, gifts=gifts, short=w["short"])
         require_fields(wire, [f.name for f in fields(cls)])
         copies, aux = vec_map_from_wire(wire["copies"], "copies"), vec_map_from_wire(wire["aux"], "aux")
         gifts = row_map_from_wire(wire["gifts"], "gifts")

@@ -218,6 +218,7 @@ class AdmmAgent:
         if self._ledger is not None:
             self._ledger.warm_start(w0.splits)
         self._row_slot = self._rows_to_slots()
+        self._short: set[int] = set()  # partners whose last packet said their shares are infeasible
 
     # ----------------------------------------------------------------- public API
     @property
@@ -344,9 +345,10 @@ class AdmmAgent:
     def _packet(self, phase: Phase, own: F, copies: Mapping[int, F], duals: Mapping[int, F],
                 done: bool = False) -> AdmmPacket:
         self._round += 1
-        gifts = {} if self._ledger is None else self._ledger.all_gifts()
+        led = self._ledger
+        gifts = {} if led is None else led.all_gifts()
         return AdmmPacket(self.rid, self._round, self._iter, phase, own.copy(), copies, self._streak, done, duals,
-                          gifts)
+                          gifts, led is not None and led.short)
 
     def _value_packet(self) -> AdmmPacket:
         c = self._coupled
@@ -385,6 +387,10 @@ class AdmmAgent:
                 continue
             if self._ledger is not None:
                 gifts.append((p, pkt.gifts.get(me)))
+                if pkt.short:
+                    self._short.add(p)
+                else:
+                    self._short.discard(p)
             if pkt.done:
                 for_me = pkt.copies.get(me)
                 vals = _as_block([pkt.own] if for_me is None else [pkt.own, for_me])
@@ -486,7 +492,10 @@ class AdmmAgent:
         rs = self._row_slot
         coupled = rs >= 0
         per_row = z_part[np.where(coupled, rs, 0)]
-        led.give_towards(led.targets(z_own, per_row), coupled)
+        rescue = None
+        if self._short and self.cfg.admm_rescue:
+            rescue = np.isin(self.problem.row_partner, np.fromiter(self._short, dtype=np.int64))
+        led.give_towards(led.targets(z_own, per_row), coupled, rescue=rescue)
 
     def _solve_next(self) -> None:
         """One local QP: 6.7 step (1) or 6.3 step (1) with the current duals and received values."""

@@ -43,7 +43,8 @@ class AdmmPacket:
     A coupled partner missing from ``copies`` (non-consensus phases) means the sender half-split that link.
     ``duals`` may be left empty: the owner then falls back to accumulating its own link term (plain 6.7,
     exact under perfect delivery but drifting under one-sided loss). ``gifts[j]`` (one entry per pair row
-    shared with j, in row order) is the slack the sender has given j so far, cumulative (:mod:`ledger`).
+    shared with j, in row order) is the slack the sender has given j so far, cumulative (:mod:`ledger`);
+    ``short``: the sender's shares are infeasible, partners give it what they can afford.
     """
 
     sender: int
@@ -56,6 +57,7 @@ class AdmmPacket:
     done: bool
     duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
     gifts: Mapping[int, F] = dataclasses.field(default_factory=dict)
+    short: bool = False
 
 
 @dataclass(frozen=True, eq=False)

@@ -78,6 +78,8 @@ class ControlConfig:
     # when the ledger's shares are infeasible (no certificate): "iterate" applies C-ADMM's own iterate,
     # "least-violating" the slack solution over the robot's shares (docs/algorithms.md, "The certified answer")
     admm_uncertified: UncertifiedAnswer = "iterate"
+    # partners of a robot whose shares are infeasible offer it more than the target (docs/algorithms.md; measured)
+    admm_rescue: bool = False
     admm_relaxation: float | None = None  # over-relaxation alpha in (0, 2); None: per-variant default (admm.py)
     admm_warm_duals: bool = True
     local_solver: LocalSolver = "daqp"

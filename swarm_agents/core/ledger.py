@@ -54,6 +54,7 @@ _BIG = 1e30
 _PROX = 1e-3        # proximal weight of the gift QP (makes it strictly convex; the gifts dominate)
 _MIN_GIFT = 1e-5    # smaller excesses are not worth a QP (rows are normalised: slack in m/s)
 _GIFT_MARGIN = 1e-9  # a gift is committed a hair below the QP's value, against its feasibility tolerance
+_RESCUE = 0.2       # extra slack offered on a row whose partner is short (normalised rows: m/s)
 
 
 class SplitLedger:
@@ -81,6 +82,7 @@ class SplitLedger:
         self._partner_list = list(problem.partners)
         self._lengths = [sl.stop - sl.start for sl in self._slices.values()]
         self._point: F | None = None  # the last point found inside our shares (the gift QP's reference)
+        self.short = False  # our shares were infeasible at the last gift QP or answer (announced to partners)
         # the gift QP's constraint matrix with a gift column for every pair row (a call takes the columns it
         # needs): row r of a pair row is a_own^T u - g_r
         ga = np.zeros((self._A.shape[0], m + 2))
@@ -170,7 +172,8 @@ class SplitLedger:
         out: F = 0.5 * s - po
         return out
 
-    def give_towards(self, target: F, rows: NDArray[np.bool_] | None = None) -> float:
+    def give_towards(self, target: F, rows: NDArray[np.bool_] | None = None,
+                     rescue: NDArray[np.bool_] | None = None) -> float:
         """Give, on the selected rows (default all), as much as we can afford of what we hold above ``target``.
 
         One small QP decides every row's gift g_r in [0, excess_r] at once: maximise sum g_r subject to our
@@ -181,11 +184,14 @@ class SplitLedger:
         committed."""
         c = self.shares()
         excess = c - target
+        if rescue is not None:  # a partner is short of slack: offer it up to _RESCUE more than the target asks
+            excess = np.where(rescue, np.maximum(excess, 0.0) + _RESCUE, excess)
         sel = excess > _MIN_GIFT
         if rows is not None:
             sel &= rows
         q = int(sel.sum())
         if q == 0:
+            self.short = not self._inside(c)
             return 0.0
         ex = excess[sel]
         idx = np.flatnonzero(sel)
@@ -195,6 +201,7 @@ class SplitLedger:
             after[idx] -= ex
             if (self.problem.a_own @ p + after >= 0.0).all():
                 self.given[idx] += ex
+                self.short = False
                 return float(ex.sum())
         # variables x = (g_1..g_q, u_x, u_y); daqp's simple bounds cover the first q (the gifts)
         A = self._gift_A[:, np.concatenate([idx, self._u_cols])]
@@ -208,6 +215,7 @@ class SplitLedger:
         x, _, flag, _ = daqp.solve(np.diag(H), f, A, bupper, blower, sense, **_DAQP_SETTINGS)
         x = np.asarray(x, dtype=np.float64)
         if flag not in (1, 2) or not np.isfinite(x).all():
+            self.short = True
             # g = 0 is always allowed, so our shares are infeasible already. Give, on each row, the slack our
             # least-violating command leaves there: the violation does not grow, and a partner waiting for this
             # slack can afford the slack we are owed (otherwise two robots could each wait for the other).
@@ -216,11 +224,22 @@ class SplitLedger:
             g = np.where(room > _MIN_GIFT, np.minimum(room, ex) * (1.0 - _GIFT_MARGIN), 0.0)
             self.given[idx] += g
             return float(g.sum())
+        self.short = False
         g = np.clip(x[:q], 0.0, ex)
         g = np.where(g > _MIN_GIFT, g * (1.0 - _GIFT_MARGIN), 0.0)
         self.given[idx] += g
         self._point = x[q:].copy()
         return float(g.sum())
+
+    def _inside(self, c: F) -> bool:
+        """Whether shares c have a common point with the obstacle rows and the 8-gon (remembered)."""
+        p = self._point
+        if p is not None and (self.problem.a_own @ p + c >= 0.0).all():
+            return True
+        x, ok = self._solve(c)
+        if ok:
+            self._point = x
+        return ok
 
     # ------------------------------------------------------------------ answers
     def _lo(self, c: F) -> F:
@@ -238,6 +257,7 @@ class SplitLedger:
         satisfies them all (certified). Otherwise the least-violating command (slacks on the barrier rows)."""
         c = self.shares()
         x, ok = self._solve(c)
+        self.short = not ok
         if ok:
             self._point = x
             return x, True

@@ -43,7 +43,7 @@ def admm_to_wire(step: int, p: AdmmPacket) -> wire.AdmmMsg:
     # every receiver validates what arrives
     return wire.AdmmMsg.unchecked(rid=p.sender, step=step, iteration=p.iteration, own=p.own, copies=dict(p.copies),
                                   aux=dict(p.duals), streak=p.streak, done=p.done, round=p.round, phase=p.phase,
-                                  gifts=dict(p.gifts))
+                                  gifts=dict(p.gifts), short=p.short)
 
 
 class BadPhase(ValueError):
@@ -58,7 +58,7 @@ def admm_from_wire(m: wire.AdmmMsg) -> core.AdmmIn:
     phase: Phase = m.phase  # type: ignore[assignment]
     return core.AdmmIn(m.step, AdmmPacket(sender=m.rid, round=m.round, iteration=m.iteration, phase=phase,
                                           own=np.asarray(m.own), copies=copies, streak=m.streak, done=m.done,
-                                          duals=duals, gifts=dict(m.gifts)))
+                                          duals=duals, gifts=dict(m.gifts), short=m.short))
 
 
 _PHASES = frozenset(get_args(Phase))

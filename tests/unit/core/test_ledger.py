@@ -77,10 +77,13 @@ def lossy(p: float, seed: int):  # type: ignore[no-untyped-def]
 
 
 # ------------------------------------------------------------------------------------------ the invariant
-@pytest.mark.parametrize(("seed", "p"), [(0, 0.0), (1, 0.3), (2, 0.6)])
-def test_shares_of_a_row_never_sum_past_the_row(seed: int, p: float) -> None:
-    """At every round, under loss, for every pair row: c_i + c_j <= b (the bookkeeping re-derived here)."""
+@pytest.mark.parametrize(("seed", "p", "rescue"), [(0, 0.0, False), (1, 0.3, False), (2, 0.6, False),
+                                                  (0, 0.3, True), (1, 0.6, True)])
+def test_shares_of_a_row_never_sum_past_the_row(seed: int, p: float, rescue: bool) -> None:
+    """At every round, under loss, for every pair row: c_i + c_j <= b (the bookkeeping re-derived here), also
+    when partners of a short robot offer it more than the target (``admm_rescue``)."""
     cfg, rows, u_nom = tight_state(seed)
+    cfg = dataclasses.replace(cfg, admm_rescue=rescue)
     n = u_nom.shape[0]
     index = [local_rows(rows, i) for i in range(n)]
     worst = [-np.inf]
