@@ -247,15 +247,18 @@ def build_parser() -> argparse.ArgumentParser:
                        help="reliability, admm --online: where the run directories go (default "
                        "runs/bench-reliability, runs/bench-online)")
     demo = sub.add_parser("demo", help="all methods on paper48, then the comparison table",
-                          description="dec-lct with one agent process per robot over Zenoh on loopback (or "
-                          "--transport memory), then every other method in memory, then the comparison table.")
-    demo.add_argument("--steps", type=int, default=None)
+                          description="dec-lct as agent processes over Zenoh on loopback (4 processes of 12 robots by "
+                          "default; or --transport memory), then every other method in memory, then the figures and "
+                          "the comparison table (about 3-4 min for the default 100 steps).")
+    demo.add_argument("--steps", type=int, default=100,
+                      help="steps of every method (default 100: the crowded start and the spreading out; the "
+                      "scenario's 250 with --steps 250)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--transport", choices=("zenoh", "memory"), default="zenoh",
                       help="how dec-lct runs (default zenoh: real processes)")
-    demo.add_argument("--agents-per-process", type=int, default=1, metavar="P",
-                      help="dec-lct robots per agent process over Zenoh (default 1: 48 processes; 12 is faster)")
+    demo.add_argument("--agents-per-process", type=int, default=12, metavar="P",
+                      help="dec-lct robots per agent process over Zenoh (default 12: 4 processes; 1: 48)")
     _add_role_parsers(sub)
     from swarm_agents.dashboard import commands as dashboard_commands
 
