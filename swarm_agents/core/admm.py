@@ -373,7 +373,7 @@ class AdmmAgent:
         omitted: list[int] = []
         me = self.rid
         accepted: list[AdmmPacket] = []
-        gifts: list[tuple[int, object]] = []
+        gifts: list[tuple[int, F | None]] = []
         seen, slot, expected = self._seen, self._slot, self._expected_phase(cur)
         for p in self.problem.partners:
             pkt = packets.get(p)

@@ -561,10 +561,7 @@ class AgentCore:
         s.admm_round = 0
         self._arm(s)
         if self._over_budget(s, s.tree_rounds + 2):
-            # one round left: the answer of the shares held now (the half split); the final packet tells the
-            # partners (and the channel) that we stopped
-            final = s.admm.interrupt()
-            return ([] if final is None else [Publish("admm", s.step, final)]) + self._admm_done(s)
+            return self._deadline_answer(s, {})  # one round left: the shares held now (the half split)
         first = s.admm.start()
         if first is None:
             return self._admm_done(s)
@@ -635,19 +632,16 @@ class AgentCore:
         got = self._admm_buf.get(r, {})
         if s.admm_needed is None:
             s.admm_needed = frozenset(agent.waiting_for()) - self.lost
-        late = False
-        if not s.admm_needed <= got.keys() and not self._shell_closed(s, "admm", r) and not self._expired(s):
-            if not self._over_budget(s, 1 + s.tree_rounds + r):  # (only the clock can end the budget here)
-                return []
-            late = True  # out of time mid-round: take what came, then answer
+        if not s.admm_needed <= got.keys() and not self._shell_closed(s, "admm", r) and not self._expired(s) \
+                and not self._over_budget(s, 1 + s.tree_rounds + r):  # (only the clock can end the budget here)
+            return []
+        # a budget spent mid-round stays spent: the check below answers with what came
         s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
         for k in [k for k in self._admm_buf if k < r]:
             self._admm_buf.pop(k)
-        if late or self._over_budget(s, 1 + s.tree_rounds + r + 1):  # beacon, tree, r rounds and the final
-            final = agent.interrupt(packets)  # this round's gifts count; no further iteration
-            stop: list[Effect] = [] if final is None else [Publish("admm", s.step, final)]
-            return stop + self._admm_done(s)
+        if self._over_budget(s, 1 + s.tree_rounds + r + 1):  # beacon, tree, r rounds and the final
+            return self._deadline_answer(s, packets)  # this round's gifts count; no further iteration
         nxt = agent.on_round(packets)
         if nxt is not None:
             s.admm_round = nxt.round
@@ -656,6 +650,13 @@ class AgentCore:
             out: list[Effect] = [] if nxt is None else [Publish("admm", s.step, nxt)]
             return out + self._admm_done(s)
         return [Publish("admm", s.step, nxt)]
+
+    def _deadline_answer(self, s: _StepState, packets: dict[int, AdmmPacket]) -> list[Effect]:
+        """Stop C-ADMM now and answer from the shares held (docs/algorithms.md, "The certified answer"); the
+        final packet tells the partners (and the channel) that we stopped."""
+        assert s.admm is not None
+        final = s.admm.interrupt(packets)
+        return ([] if final is None else [Publish("admm", s.step, final)]) + self._admm_done(s)
 
     def _admm_done(self, s: _StepState) -> list[Effect]:
         agent = s.admm

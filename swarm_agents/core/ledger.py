@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .barrier import octagon
-from .localqp import _DAQP_SETTINGS, LocalProblem, LocalQp
+from .localqp import _DAQP_SETTINGS, LocalProblem, LocalQp, _canonical_value
 
 F = NDArray[np.float64]
 
@@ -97,11 +97,8 @@ class SplitLedger:
         out: F = 0.5 * self.problem.b - self.given + self.received
         return out
 
-    def gifts_for(self, partner: int) -> F:
-        """The cumulative slack given to ``partner`` on each shared row (what the next packet announces)."""
-        return self.given[self._slices[partner]].copy()
-
     def all_gifts(self) -> dict[int, F]:
+        """partner -> the cumulative slack given on each shared row (what the next packet announces)."""
         return {p: self.given[s].copy() for p, s in self._slices.items()}
 
     def receive(self, partner: int, gifts: F | None) -> None:
@@ -120,18 +117,16 @@ class SplitLedger:
             return
         np.maximum(self.received[s], gifts, out=self.received[s])
 
-    def receive_many(self, announcements: Sequence[tuple[int, object]]) -> None:
+    def receive_many(self, announcements: Sequence[tuple[int, F | None]]) -> None:
         """:meth:`receive` for a round's packets, (partner, gifts) in partner order. When every partner sent
         a vector of the right length, all are taken in one vector operation."""
-        if len(announcements) == len(self._slices) and all(
-                type(v) is np.ndarray and v.ndim == 1 for _, v in announcements):
-            vecs = [v for _, v in announcements]
-            if [p for p, _ in announcements] == self._partner_list and \
-                    [v.shape[0] for v in vecs] == self._lengths:  # type: ignore[attr-defined]
-                flat = np.concatenate(vecs) if vecs else np.zeros(0)  # type: ignore[arg-type]
-                if math.isfinite(float(flat.sum())):
-                    np.maximum(self.received, flat, out=self.received)
-                    return
+        vecs = [v for _, v in announcements if isinstance(v, np.ndarray) and v.ndim == 1]
+        if len(vecs) == len(self._slices) and [p for p, _ in announcements] == self._partner_list \
+                and [v.shape[0] for v in vecs] == self._lengths:
+            flat = np.concatenate(vecs) if vecs else np.zeros(0)
+            if math.isfinite(float(flat.sum())):
+                np.maximum(self.received, flat, out=self.received)
+                return
         for p, v in announcements:
             self.receive(p, _as_vector(v))
 
@@ -166,10 +161,8 @@ class SplitLedger:
     def targets(self, z_own: F, z_partner_per_row: F) -> F:
         """Anchored-split shares s/2 - a_own^T z_own for anchors z_own (2,) and each row's partner value (m,2)."""
         pb = self.problem
-        po = pb.a_own[:, 0] * z_own[0] + pb.a_own[:, 1] * z_own[1]
-        pt = pb.a_other[:, 0] * z_partner_per_row[:, 0] + pb.a_other[:, 1] * z_partner_per_row[:, 1]
-        s = np.where(pb.own_first, po + pt, pt + po) + pb.b
-        out: F = 0.5 * s - po
+        s = _canonical_value(pb.a_own, pb.a_other, pb.b, pb.own_first, z_own, z_partner_per_row)
+        out: F = 0.5 * s - (pb.a_own[:, 0] * z_own[0] + pb.a_own[:, 1] * z_own[1])
         return out
 
     def give_towards(self, target: F, rows: NDArray[np.bool_] | None = None,
@@ -195,14 +188,12 @@ class SplitLedger:
             return 0.0
         ex = excess[sel]
         idx = np.flatnonzero(sel)
-        p = self._point
-        if p is not None:  # the whole gift leaves the last known point inside our halves: no QP needed
-            after = c.copy()
-            after[idx] -= ex
-            if (self.problem.a_own @ p + after >= 0.0).all():
-                self.given[idx] += ex
-                self.short = False
-                return float(ex.sum())
+        after = c.copy()
+        after[idx] -= ex
+        if self._point_holds(after):  # the whole gift leaves the last known point inside our halves: no QP
+            self.given[idx] += ex
+            self.short = False
+            return float(ex.sum())
         # variables x = (g_1..g_q, u_x, u_y); daqp's simple bounds cover the first q (the gifts)
         A = self._gift_A[:, np.concatenate([idx, self._u_cols])]
         lo_rows = self._lo(c)
@@ -231,10 +222,15 @@ class SplitLedger:
         self._point = x[q:].copy()
         return float(g.sum())
 
+    def _point_holds(self, c: F) -> bool:
+        """Whether the last point found inside our halves is inside the halves of shares c too (the obstacle
+        rows and the 8-gon do not change within a step, so it satisfies those already)."""
+        p = self._point
+        return p is not None and bool((self.problem.a_own @ p + c >= 0.0).all())
+
     def _inside(self, c: F) -> bool:
         """Whether shares c have a common point with the obstacle rows and the 8-gon (remembered)."""
-        p = self._point
-        if p is not None and (self.problem.a_own @ p + c >= 0.0).all():
+        if self._point_holds(c):
             return True
         x, ok = self._solve(c)
         if ok:

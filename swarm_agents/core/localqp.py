@@ -105,9 +105,10 @@ class LocalProblem:
 
 
 def _canonical_value(a_own: F, a_other: F, b: F, own_first: B, z_own: F, z_other: F) -> F:
-    """a_pi^T z_pi + a_pj^T z_pj + b, summed in the canonical order so both endpoints get the same bits."""
+    """a_pi^T z_pi + a_pj^T z_pj + b, summed in the canonical order so both endpoints get the same bits.
+    ``z_other`` is the partner's value (2,), or one per row (m,2)."""
     po = a_own[:, 0] * z_own[0] + a_own[:, 1] * z_own[1]
-    pt = a_other[:, 0] * z_other[0] + a_other[:, 1] * z_other[1]
+    pt = a_other[:, 0] * z_other[..., 0] + a_other[:, 1] * z_other[..., 1]
     out: F = np.where(own_first, po + pt, pt + po) + b
     return out
 
