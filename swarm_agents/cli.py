@@ -183,7 +183,7 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                        "every robot heard before has answered, not when the channel knows they are over")
     real = agent.add_argument_group("robots without the sim")
     real.add_argument("--pose-key", default=None, metavar="KEY",
-                      help="Zenoh key of the robot's pose estimate, a msgpack map {type: pose, v: 3, rid, step, "
+                      help="Zenoh key of the robot's pose estimate, a msgpack map {type: pose, v: 4, rid, step, "
                       "x_hat: [x, y], cov: [[..], [..]]} ({id} is replaced by the robot id); no sim is used")
     real.add_argument("--cmd-key", default=None, metavar="KEY",
                       help="Zenoh key the robot's command goes to (a cmd message: rid, step, u, ...; {id} allowed)")

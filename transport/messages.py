@@ -1,6 +1,6 @@
 """Wire messages (the shared wire contract of ARCHITECTURE.md section 3), validated at construction.
 
-Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (3). Construction
+Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (4). Construction
 validates types, shapes, finiteness and ranges and raises ``InvalidMessage(reason)`` ("we did something
 illegal"); ``codec.decode`` turns the same failures into ``DecodeError(reason)`` ("the peer did"), so a
 received message that exists is a valid one.
@@ -121,7 +121,7 @@ class Message:
     """Base of the wire messages: value equality, the wire-field interface."""
 
     TYPE: ClassVar[str]
-    VERSION: ClassVar[int] = 3
+    VERSION: ClassVar[int] = 4
     """Wire version 2: ``obs`` lost ``alive``, ``links`` became ``radio``, ``pose`` is new."""
 
     def __eq__(self, other: object) -> bool:
@@ -359,8 +359,11 @@ class AdmmMsg(Message):
     ``done`` whether this robot stopped iterating; ``round`` and ``phase`` (a short name such as
     ``exchange``) say where in the protocol the message belongs; ``gifts[j]`` the slack (one value per pair
     row shared with j, in row order) this robot has given j so far this step, cumulative; ``short`` that its
-    shares are infeasible (it needs slack from its partners). On the wire
-    ``copies`` and ``aux`` are lists of ``[id, x, y]``, ``gifts`` a list of ``[id, g1, ..., gk]``.
+    shares are infeasible (it needs slack from its partners); ``tree`` the sender's Dec-LCT message of the same
+    message round when the tree agreement runs inside the C-ADMM rounds (a :class:`TreeMsg` with the same
+    ``rid`` and ``step``; None otherwise, and once the sender's agreement is over). On the wire ``copies`` and
+    ``aux`` are lists of ``[id, x, y]``, ``gifts`` a list of ``[id, g1, ..., gk]``, ``tree`` nil or the tree
+    message's map without its ``type`` and ``v``.
     """
 
     TYPE: ClassVar[str] = "admm"
@@ -376,6 +379,7 @@ class AdmmMsg(Message):
     phase: str = "exchange"
     gifts: Mapping[int, FloatArray] = field(default_factory=dict)
     short: bool = False
+    tree: TreeMsg | None = None
 
     def __post_init__(self) -> None:
         set_field(self, "rid", check_int(self.rid, "rid"))
@@ -390,13 +394,15 @@ class AdmmMsg(Message):
         set_field(self, "phase", check_str(self.phase, "phase", empty_ok=False))
         set_field(self, "gifts", check_row_map(self.gifts, "gifts"))
         set_field(self, "short", check_bool(self.short, "short"))
+        _check_inner_tree(self.tree, self.rid, self.step)
 
     def to_wire(self) -> dict[str, Any]:
         own = self.own
         return {"rid": self.rid, "step": self.step, "iteration": self.iteration,
                 "own": [float(own[0]), float(own[1])], "copies": vec_map_to_wire(self.copies),
                 "aux": vec_map_to_wire(self.aux), "streak": self.streak, "done": self.done, "round": self.round,
-                "phase": self.phase, "gifts": row_map_to_wire(self.gifts), "short": self.short}
+                "phase": self.phase, "gifts": row_map_to_wire(self.gifts), "short": self.short,
+                "tree": None if self.tree is None else self.tree.to_wire()}
 
     @classmethod
     def from_wire(cls, wire: Mapping[str, Any]) -> Self:
@@ -411,17 +417,45 @@ class AdmmMsg(Message):
                 copies = fast_triples(w["copies"])
                 aux = fast_triples(w["aux"])
                 gifts = fast_rows(w["gifts"])
-                if own is not None and copies is not None and aux is not None and gifts is not None:
+                inner = w["tree"]
+                tree = None if inner is None else _inner_tree(inner)
+                if own is not None and copies is not None and aux is not None and gifts is not None \
+                        and (inner is None or (tree is not None and tree.rid == w["rid"] and tree.step == w["step"])):
                     return cls.unchecked(rid=w["rid"], step=w["step"], iteration=w["iteration"], own=own,
                                          copies=copies, aux=aux, streak=w["streak"], done=done, round=w["round"],
-                                         phase=phase, gifts=gifts, short=w["short"])
+                                         phase=phase, gifts=gifts, short=w["short"], tree=tree)
         require_fields(wire, [f.name for f in fields(cls)])
         copies, aux = vec_map_from_wire(wire["copies"], "copies"), vec_map_from_wire(wire["aux"], "aux")
         gifts = row_map_from_wire(wire["gifts"], "gifts")
-        return cls(**{**wire, "copies": copies, "aux": aux, "gifts": gifts})
+        inner = wire["tree"]
+        if inner is not None and not isinstance(inner, Mapping):
+            raise InvalidMessage("bad_type", "tree is neither nil nor a map")
+        tree = None if inner is None else TreeMsg.from_wire(inner)
+        return cls(**{**wire, "copies": copies, "aux": aux, "gifts": gifts, "tree": tree})
 
 
 _ADMM_FIELDS: Final = frozenset(f.name for f in fields(AdmmMsg))
+
+
+def _inner_tree(inner: object) -> TreeMsg | None:
+    """The tree message inside an ADMM message, through the tree's fast path, or None (then the full checks
+    run and say what is wrong)."""
+    if type(inner) is not dict:
+        return None
+    try:
+        return TreeMsg.from_wire(inner)
+    except InvalidMessage:
+        return None
+
+
+def _check_inner_tree(tree: object, rid: int, step: int) -> None:
+    if tree is None:
+        return
+    if not isinstance(tree, TreeMsg):
+        raise InvalidMessage("bad_type", "tree is not a TreeMsg")
+    if tree.rid != rid or tree.step != step:
+        raise InvalidMessage("sender_mismatch", f"tree message of robot {tree.rid} step {tree.step} inside robot "
+                             f"{rid}'s step {step} message")
 _fast_paths = True
 
 

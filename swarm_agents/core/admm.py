@@ -219,6 +219,9 @@ class AdmmAgent:
             self._ledger.warm_start(w0.splits)
         self._row_slot = self._rows_to_slots()
         self._short: set[int] = set()  # partners whose last packet said their shares are infeasible
+        self.held = False
+        """While True the agent does not stop (budget, streak or a partner's final packet): the runtime holds it
+        while the step's rows may still change (:meth:`rebase`; the tree agreement runs in the same rounds)."""
 
     # ----------------------------------------------------------------- public API
     @property
@@ -276,6 +279,55 @@ class AdmmAgent:
         self._finish_with_ledger(self._ledger, interrupted=True)
         return final
 
+    def set_stop_streak(self, streak: int | None) -> None:
+        """Change the early-stop streak S (the runtime learns the graph's diameter after C-ADMM started)."""
+        if streak is not None and streak < 1:
+            raise ValueError(f"stop_streak: must be >= 1 or None, got {streak}")
+        self._stop_streak = streak
+
+    def rebase(self, problem: LocalProblem, values: Mapping[int, F] | None = None) -> None:
+        """Go on with ``problem``, this step's rows after a change (the tree agreement ended after C-ADMM
+        started, docs/algorithms.md "Tree and C-ADMM in the same rounds"), keeping everything per partner
+        that still applies: values, duals, what was received, and the ledger's split of every row that is
+        unchanged (:meth:`SplitLedger.rebased`). A new partner starts as at a cold start, its copy at
+        ``values[p]`` (default 0); a half-split partner stays half-split. The local stopping count restarts."""
+        if self._iter == 0 or self._result is not None or self._stopping:
+            raise AdmmProtocolError("rebase() before start() or after the agent stopped")
+        if problem.rid != self.rid:
+            raise AdmmProtocolError(f"rebase() with robot {problem.rid}'s problem")
+        vals = {} if values is None else values
+        own = self._own
+        coupled = [p for p in problem.partners if p not in self._half]
+        slots = [self._slot.get(p, -1) for p in coupled]
+
+        def fresh(name: str, p: int) -> object:
+            if name in ("_Y", "_rx_own", "_mid_c", "_Z", "_Z_last"):
+                return np.array(vals.get(p, _ZERO2), dtype=np.float64).reshape(2)
+            if name in ("_rx_copy", "_mid_o", "_rx_a"):
+                return own.copy()
+            if name == "_heard":
+                return self._round  # not silent yet
+            if name == "_rx_has_dual":
+                return False
+            return 0 if name == "_rx_streak" else np.zeros(2)
+
+        for name in self._SLOT_ARRAYS:
+            arr = getattr(self, name)
+            rows = [arr[k] if k >= 0 else fresh(name, p) for p, k in zip(coupled, slots, strict=True)]
+            setattr(self, name, np.array(rows, dtype=arr.dtype).reshape((len(coupled), *arr.shape[1:])))
+        self.problem = problem
+        self._coupled = coupled
+        self._slot = {p: k for k, p in enumerate(coupled)}
+        self._half = [p for p in self._half if p in problem.partners]
+        self._seen = {p: self._seen.get(p, 0) for p in problem.partners}
+        self._done = {p: d for p, d in self._done.items() if p in self._seen}
+        self._short &= set(problem.partners)
+        self._qp = self._build_qp()
+        self._row_slot = self._rows_to_slots()
+        if self._ledger is not None:
+            self._ledger = self._ledger.rebased(problem)
+        self._count = self._streak = 0
+
     def start(self) -> AdmmPacket | None:
         """Run the first local solve and return the first packet (round 1).
 
@@ -328,7 +380,7 @@ class AdmmAgent:
             self._give()
             return self._after_iteration(partner_stopped)
         if cur % 2 == 1:  # message A received: owner computes z_i
-            if partner_stopped:
+            if partner_stopped and not self.held:
                 return self._stop("partner")
             self._consensus()
             return self._packet("consensus", self._z_own, {}, {})
@@ -583,12 +635,13 @@ class AdmmAgent:
         self._hist_stop.append(r_local)
 
     def _after_iteration(self, partner_stopped: bool) -> AdmmPacket:
-        if partner_stopped:
-            return self._stop("partner")
-        if self._stop_streak is not None and self._streak >= self._stop_streak:
-            return self._stop("streak")
-        if self._iter >= self.cfg.admm_max_iter:
-            return self._stop("max_iter")
+        if not self.held:
+            if partner_stopped:
+                return self._stop("partner")
+            if self._stop_streak is not None and self._streak >= self._stop_streak:
+                return self._stop("streak")
+            if self._iter >= self.cfg.admm_max_iter:
+                return self._stop("max_iter")
         self._solve_next()
         return self._value_packet()
 

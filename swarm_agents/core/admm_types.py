@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from .dmst import TreeRound
 from .localqp import LocalStatus
 
 __all__ = ["AdmmPacket", "AdmmProtocolError", "AdmmResult", "AdmmStatus", "AdmmWarm", "Applied", "Phase",
@@ -44,7 +45,9 @@ class AdmmPacket:
     ``duals`` may be left empty: the owner then falls back to accumulating its own link term (plain 6.7,
     exact under perfect delivery but drifting under one-sided loss). ``gifts[j]`` (one entry per pair row
     shared with j, in row order) is the slack the sender has given j so far, cumulative (:mod:`ledger`);
-    ``short``: the sender's shares are infeasible, partners give it what they can afford.
+    ``short``: the sender's shares are infeasible, partners give it what they can afford. ``tree``: the
+    sender's Dec-LCT message of the same message round, when the tree agreement overlaps C-ADMM
+    (``ControlConfig.tree_overlap``; the runtime fills it, C-ADMM itself neither reads nor writes it).
     """
 
     sender: int
@@ -58,6 +61,7 @@ class AdmmPacket:
     duals: Mapping[int, F] = dataclasses.field(default_factory=dict)
     gifts: Mapping[int, F] = dataclasses.field(default_factory=dict)
     short: bool = False
+    tree: TreeRound | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,11 +16,17 @@ One control step runs through four phases:
    step has answered. Graph neighbours = heard robots with measured distance <= R_c.
 2. ``tree``: flooding rounds of :mod:`dmst` until this robot and all its neighbours are complete, or the
    round budget is spent; the handshake picks the enforced incident edges (previous tree on fallback).
+   With ``cfg.tree_overlap`` (the default) only the first round runs here (it tells the robot which
+   neighbours heard it); the rest ride in the C-ADMM packets.
 3. ``admm``: C-ADMM (:mod:`admm`) over the robot's pair rows (S-LIN with every mutual neighbour, C-BOX with
    enforced tree partners, O-LIN, 8-gon); a neighbour that does not list us back is handled by the
    half-split row, one heard recently but not this step (a silent neighbour) and a lost robot by a row on
    our control alone. Rounds end when all live partners' packets arrived, the shell closed the round (the
-   channel knows the rest was lost) or the deadline passed.
+   channel knows the rest was lost) or the deadline passed. With the tree overlapped, C-ADMM starts on the
+   rows of the tree in force while the agreement runs (the previous tree's incident edges, exactly what the
+   handshake keeps when the agreement fails), is held from stopping until the agreement ends, and then
+   continues on the agreed tree's rows (:meth:`AdmmAgent.rebase`; docs/algorithms.md, "Tree and C-ADMM in
+   the same rounds").
 4. ``done``: publish the command with the step's diagnostics; wait for the next observation.
 
 Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
@@ -30,6 +36,7 @@ ever fires and the result is a deterministic function of the seed.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -189,6 +196,19 @@ class AgentTiming:
     "The certified answer"). None: no budget beyond the per-round deadlines."""
 
 
+@dataclass(frozen=True)
+class _RowsBase:
+    """What a step's rows are built from besides the tree: fixed when C-ADMM starts, so the rows rebuilt when
+    the overlapped agreement ends differ from the first ones only in the tree's connectivity rows."""
+
+    x: F
+    c: F
+    u: F
+    mutual: tuple[int, ...]
+    one_sided: tuple[int, ...]
+    bodies: dict[int, tuple[F, F, float]]
+
+
 @dataclass
 class _StepState:
     step: int
@@ -207,6 +227,11 @@ class _StepState:
     admm: AdmmAgent | None = None
     admm_round: int = 0
     admm_needed: frozenset[int] | None = None
+    pre_admm_rounds: int = 0  # message rounds before C-ADMM's first (the beacon's excluded)
+    tree_live: bool = False  # the tree agreement runs inside the C-ADMM rounds (cfg.tree_overlap)
+    tree_left: set[int] = field(default_factory=set)  # senders whose C-ADMM packet carried no tree message
+    rows_base: _RowsBase | None = None
+    rebased: int = 0
     timeouts: int = 0
     closed: set[tuple[RoundPhase, int]] = field(default_factory=set)
     shell_closes: int = 0
@@ -316,7 +341,10 @@ class AgentCore:
         elif isinstance(ev, TreeIn):
             self._tree_buf[ev.msg.round][ev.msg.sender] = ev.msg
         elif isinstance(ev, AdmmIn):
-            self._admm_buf[ev.packet.round][ev.packet.sender] = ev.packet
+            pkt = ev.packet
+            self._admm_buf[pkt.round][pkt.sender] = pkt
+            if pkt.tree is None or pkt.done:
+                s.tree_left.add(pkt.sender)  # (overlapped tree) it sends no more tree messages this step
 
     # ------------------------------------------------------------------------------------ phases
     def _advance(self) -> list[Effect]:
@@ -492,6 +520,8 @@ class AgentCore:
         s.tree_rounds += 1
         if self._tree_over(s):
             return self._start_admm(s)
+        if self.cfg.tree_overlap:  # the rest of the agreement rides in the C-ADMM packets
+            return self._start_admm(s, tree_live=True)
         return self._tree_send(s)
 
     def _left_tree(self) -> set[int]:
@@ -507,7 +537,14 @@ class AgentCore:
         and it sends no other, so the rest of the budget would be spent waiting a deadline per round."""
         proto = s.tree
         assert proto is not None
-        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget or self._over_budget(s, s.tree_rounds + 2):
+        if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
+            return True
+        if s.tree_live:  # tree messages ride in C-ADMM packets: a packet without one says its sender is through
+            gone = s.tree_left | self.lost
+            if all(j in gone for j in proto.neighbours):
+                return True  # no neighbour will send another tree message
+            return proto.complete and proto.sent_complete and all(j in gone for j in proto.waiting_for())
+        if self._over_budget(s, s.tree_rounds + 2):
             return True  # (the budget leaves the beacon round and one C-ADMM round for the deadline answer)
         # only once a round deadline has fired this step: tree messages and C-ADMM packets travel on different
         # keys and may arrive in either order, so on a network that loses nothing the robot waits for the
@@ -530,7 +567,9 @@ class AgentCore:
             raise NotImplementedError("fixed-lct over agents: use --transport memory with the central planner")
         return tuple(e for e in self.prev_tree if self.rid in e)
 
-    def _start_admm(self, s: _StepState) -> list[Effect]:
+    def _start_admm(self, s: _StepState, tree_live: bool = False) -> list[Effect]:
+        """Build the step's rows and start C-ADMM. ``tree_live``: the tree agreement goes on inside the C-ADMM
+        rounds; the rows are those of the tree in force until it ends (``_tree_settle``)."""
         proto = s.tree
         assert proto is not None and s.u_nom is not None
         s.enforced = self._enforced_edges(s)
@@ -539,14 +578,9 @@ class AgentCore:
         mutual = [j for j in proto.neighbours
                   if (rec := proto.records.get(j)) is not None and self.rid in rec.nbrs and j not in self.lost]
         one_sided = [j for j in proto.neighbours if j not in mutual]
-        tree_partners = [e[0] if e[1] == self.rid else e[1] for e in s.enforced]
-        tree_partners = [j for j in tree_partners if not np.isnan(x[j, 0]) and j not in self.lost]
-        conn = [canonical(self.rid, j) for j in sorted(tree_partners)]
-        safety = [canonical(self.rid, j) for j in sorted(mutual)]
-        rows = problem.build_rows(self.cfg, self.spec, x, c, safety, conn, robots=[self.rid])
-        rows = self._with_half_split(s, rows, x, c, one_sided)
-        rows = self._with_static_bodies(s, rows)
-        local = LocalProblem.from_rows(self.rid, rows, s.u_nom)
+        s.half_split += len(one_sided)
+        s.rows_base = _RowsBase(x, c, u, tuple(mutual), tuple(one_sided), self._static_bodies(s))
+        local = self._local_problem(s, s.enforced)
         stop = proto.diameter() + 2
         # copies start at the partners' nominal controls, or at last step's values where we have them
         values = {j: u[j] for j in local.partners}
@@ -557,21 +591,83 @@ class AgentCore:
             if self.cfg.admm_warm_duals:
                 warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals, self.warm.splits)
         s.admm = AdmmAgent(self.cfg, local, warm, stop_streak=stop, relaxation=self.cfg.admm_relaxation)
+        s.admm.held = s.tree_live = tree_live
         s.phase = "admm"
         s.admm_round = 0
+        s.pre_admm_rounds = s.tree_rounds
         self._arm(s)
         if self._over_budget(s, s.tree_rounds + 2):
+            s.tree_live = False
             return self._deadline_answer(s, {})  # one round left: the shares held now (the half split)
         first = s.admm.start()
         if first is None:
+            s.tree_live = False
             return self._admm_done(s)
         s.admm_round = first.round
-        return [Publish("admm", s.step, first)]
+        return [Publish("admm", s.step, self._with_tree(s, first))]
 
-    def _with_half_split(self, s: _StepState, rows: problem.RowSet, x: F, c: F,
-                         one_sided: list[int]) -> problem.RowSet:
+    def _local_problem(self, s: _StepState, enforced: tuple[Edge, ...]) -> LocalProblem:
+        """The robot's rows for this step with ``enforced`` as its tree edges (everything else from
+        ``s.rows_base``)."""
+        b = s.rows_base
+        assert b is not None and s.u_nom is not None
+        tree_partners = [e[0] if e[1] == self.rid else e[1] for e in enforced]
+        tree_partners = [j for j in tree_partners if not np.isnan(b.x[j, 0]) and j not in self.lost]
+        conn = [canonical(self.rid, j) for j in sorted(tree_partners)]
+        safety = [canonical(self.rid, j) for j in sorted(b.mutual)]
+        rows = problem.build_rows(self.cfg, self.spec, b.x, b.c, safety, conn, robots=[self.rid])
+        rows = self._with_half_split(rows, b.x, b.c, list(b.one_sided))
+        if b.bodies:
+            assert s.x_hat is not None and s.cov is not None
+            rows = ownrows.with_bodies(self.cfg, self.spec, self.rid, self.n, rows, s.x_hat, s.cov, b.bodies)
+        return LocalProblem.from_rows(self.rid, rows, s.u_nom)
+
+    def _with_tree(self, s: _StepState, pkt: AdmmPacket) -> AdmmPacket:
+        """``pkt`` with this round's tree message, while the agreement runs inside the C-ADMM rounds."""
+        if not s.tree_live or pkt.done:
+            return pkt
+        assert s.tree is not None
+        return dataclasses.replace(pkt, tree=s.tree.outgoing())
+
+    def _tree_needed(self, s: _StepState) -> frozenset[int]:
+        """Senders whose message of the current round the overlapped tree agreement still waits for."""
+        if not s.tree_live or s.tree is None:
+            return frozenset()
+        return frozenset(j for j in s.tree.waiting_for() if j not in self.lost and j not in s.tree_left)
+
+    def _tree_step(self, s: _StepState, packets: dict[int, AdmmPacket], older: list[dict[int, AdmmPacket]]) -> None:
+        """One round of the overlapped tree agreement from the tree messages in a C-ADMM round's packets (and,
+        for senders missing from it, the newest late one); settles the tree when the agreement ends."""
+        proto = s.tree
+        assert proto is not None
+        msgs = {snd: p.tree for snd, p in packets.items() if p.tree is not None}
+        for buf in reversed(older):
+            for snd, p in buf.items():
+                if p.tree is not None:
+                    msgs.setdefault(snd, p.tree)
+        proto.on_round(msgs)
+        s.tree_rounds += 1
+        if self._tree_over(s):
+            self._tree_settle(s)
+
+    def _tree_settle(self, s: _StepState) -> None:
+        """The overlapped agreement ended: C-ADMM goes on over the agreed tree's rows (if they differ from the
+        rows it started on) and may stop from now on."""
+        agent = s.admm
+        assert agent is not None and s.tree is not None and s.rows_base is not None
+        s.tree_live = False
+        new = self._enforced_edges(s)
+        if new != s.enforced:
+            s.enforced = new
+            local = self._local_problem(s, new)
+            agent.rebase(local, values={j: s.rows_base.u[j] for j in local.partners})
+            s.admm_needed = None
+            s.rebased += 1
+        agent.set_stop_streak(s.tree.diameter() + 2)
+        agent.held = False
+
+    def _with_half_split(self, rows: problem.RowSet, x: F, c: F, one_sided: list[int]) -> problem.RowSet:
         """Neighbours that did not hear us: their safety rows enter as our half of the split (3.5)."""
-        s.half_split += len(one_sided)
         return ownrows.with_own_share(self.cfg, self.spec, self.rid, rows, x, c, sorted(one_sided), theta=0.5)
 
     def _dead_bodies(self, s: _StepState) -> dict[int, BeaconIn]:
@@ -604,8 +700,9 @@ class AgentCore:
                 out[j] = b
         return out
 
-    def _with_static_bodies(self, s: _StepState, rows: problem.RowSet) -> problem.RowSet:
-        """Safety rows on our control alone (theta = 1, 3.5) with robots we cannot couple with this step.
+    def _static_bodies(self, s: _StepState) -> dict[int, tuple[F, F, float]]:
+        """The robots we keep clear of alone this step (theta = 1, 3.5): id -> (estimate, covariance, how far it
+        may have moved towards us), for ``ownrows.with_bodies``.
 
         A dead robot: its last beacon's estimate moved towards us by one step of motion (it applied one more
         command before the sim froze it), with that beacon's covariance. A silent live neighbour
@@ -615,13 +712,10 @@ class AgentCore:
         bodies = self._dead_bodies(s)
         silent = self._silent_neighbours(s)
         s.static_bodies, s.silent = len(bodies), len(silent)
-        if not bodies and not silent:
-            return rows
-        assert s.x_hat is not None and s.cov is not None
         step_m = self.cfg.alpha_mps * self.cfg.dt_s
         moved = {j: (b.x_hat, b.cov, step_m) for j, b in bodies.items()}
         moved.update({j: (b.x_hat, b.cov, step_m * (s.step - b.step + 1)) for j, b in silent.items()})
-        return ownrows.with_bodies(self.cfg, self.spec, self.rid, self.n, rows, s.x_hat, s.cov, moved)
+        return moved
 
     def _admm_round(self, s: _StepState) -> list[Effect]:
         agent = s.admm
@@ -632,21 +726,26 @@ class AgentCore:
         got = self._admm_buf.get(r, {})
         if s.admm_needed is None:
             s.admm_needed = frozenset(agent.waiting_for()) - self.lost
-        if not s.admm_needed <= got.keys() and not self._shell_closed(s, "admm", r) and not self._expired(s) \
-                and not self._over_budget(s, 1 + s.tree_rounds + r):  # (only the clock can end the budget here)
+        pre = 1 + s.pre_admm_rounds  # the beacon and the tree rounds before C-ADMM
+        if not (s.admm_needed | self._tree_needed(s)) <= got.keys() and not self._shell_closed(s, "admm", r) \
+                and not self._expired(s) and not self._over_budget(s, pre + r):  # (only the clock, here)
             return []
         # a budget spent mid-round stays spent: the check below answers with what came
         s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
-        for k in [k for k in self._admm_buf if k < r]:
-            self._admm_buf.pop(k)
-        if self._over_budget(s, 1 + s.tree_rounds + r + 1):  # beacon, tree, r rounds and the final
+        older = [self._admm_buf.pop(k) for k in sorted(k for k in self._admm_buf if k < r)]
+        if s.tree_live:
+            self._tree_step(s, packets, older)
+        if self._over_budget(s, pre + r + 1):  # beacon, tree, r rounds and the final
+            s.tree_live = False
             return self._deadline_answer(s, packets)  # this round's gifts count; no further iteration
         nxt = agent.on_round(packets)
         if nxt is not None:
             s.admm_round = nxt.round
+            nxt = self._with_tree(s, nxt)
         self._arm(s)
         if nxt is None or agent.finished:
+            s.tree_live = False
             out: list[Effect] = [] if nxt is None else [Publish("admm", s.step, nxt)]
             return out + self._admm_done(s)
         return [Publish("admm", s.step, nxt)]
@@ -670,6 +769,8 @@ class AgentCore:
             "admm_residual": float(res.primal_residual_local),
             "admm_status": float(["converged", "max_iter", "stalled", "local_infeasible"].index(res.status)),
             "tree_rounds": float(s.tree_rounds),
+            "tree_rebased": float(s.rebased),
+            "step_rounds": float(1 + s.pre_admm_rounds + res.rounds),
             "tree_fallback": float(s.tree is not None and s.tree.tree_status() != "ok"),
             "tree_edges_incident": float(len(s.enforced)),
             "half_split_partners": float(len(res.half_split_partners) + s.half_split),
@@ -705,7 +806,8 @@ class AgentCore:
         if s is None or s.step != step:
             return False
         if kind == "admm":
-            return s.admm is not None and sender not in s.admm.problem.partners
+            return s.admm is not None and sender not in s.admm.problem.partners \
+                and not (s.tree_live and s.tree is not None and sender in s.tree.own.nbrs)
         if kind == "tree":
             return s.tree is not None and sender not in s.tree.own.nbrs
         return False
@@ -728,6 +830,7 @@ class AgentCore:
             r = s.admm_round
             have = self._admm_buf.get(r, {})
             needed = s.admm_needed if s.admm_needed is not None else frozenset(s.admm.waiting_for()) - self.lost
+            needed |= self._tree_needed(s)
             return Awaiting(s.step, "admm", r, frozenset(j for j in needed if j not in have))
         return None
 

@@ -88,6 +88,10 @@ class ControlConfig:
     step_round_budget: int = 0
     # Dec-LCT tree protocol
     tree_round_budget: int = 60
+    # run the tree agreement inside the C-ADMM rounds (its messages ride in the C-ADMM packets): C-ADMM starts
+    # after the first tree round on the rows of the previous tree and switches to the agreed tree's rows when the
+    # agreement ends (agent.py, docs/algorithms.md "Tree and C-ADMM in the same rounds"). False: the tree first
+    tree_overlap: bool = True
     beacon_copies: int = 2  # each beacon is sent this many times (independent losses; duplicates are ignored)
     # a robot heard within this many steps but missing from this step's table is a silent neighbour (agent.py)
     silent_horizon_steps: int = 3

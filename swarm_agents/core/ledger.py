@@ -69,6 +69,7 @@ class SplitLedger:
         self.given = np.zeros(m)
         self.received = np.zeros(m)
         self.rejected = 0
+        self._alpha = float(alpha)
         self._slack_weight = float(slack_weight)
         oa, ou = octagon(alpha)
         k = problem.single_b.shape[0]
@@ -129,6 +130,37 @@ class SplitLedger:
                 return
         for p, v in announcements:
             self.receive(p, _as_vector(v))
+
+    # ------------------------------------------------------------------ within a step: new rows
+    def rebased(self, problem: LocalProblem) -> SplitLedger:
+        """This ledger for ``problem``, the same step's rows after a change (the tree agreement ended while
+        C-ADMM ran: a link's connectivity rows came or went, a partner was lost).
+
+        A row of the new problem that is bit-identical to a row of the old one with the same partner (the
+        k-th such copy matched to the k-th) keeps its ``given`` and ``received``; every other row starts at
+        the half split. So no row's ``given`` ever shrinks and no ``received`` grows without its gift, and
+        c_i + c_j <= b still holds on every row, whether the partner has switched yet or not. While the two
+        ends hold different rows for a link their announcements differ in length and are ignored both ways
+        (:meth:`receive`): slack is wasted, never double-spent. The two ends then agree again as soon as both
+        switched (the announcements are cumulative)."""
+        new = SplitLedger(problem, alpha=self._alpha, slack_weight=self._slack_weight)
+        old = self.problem
+        new.rejected, new.short = self.rejected, self.short
+        if np.array_equal(old.single_a, problem.single_a) and np.array_equal(old.single_b, problem.single_b):
+            new._point = self._point  # (the shortcut of give_towards assumes unchanged single-robot rows)
+        for p, s_new in new._slices.items():
+            s_old = self._slices.get(p)
+            if s_old is None:
+                continue
+            pool: dict[tuple[float, ...], list[int]] = {}
+            for r in range(s_old.start, s_old.stop):
+                pool.setdefault(_row_key(old, r), []).append(r)
+            for r in range(s_new.start, s_new.stop):
+                same = pool.get(_row_key(problem, r))
+                if same:
+                    k = same.pop(0)
+                    new.given[r], new.received[r] = self.given[k], self.received[k]
+        return new
 
     # ------------------------------------------------------------------ across steps
     def carry_over(self) -> dict[int, tuple[tuple[int, ...], F]]:
@@ -273,6 +305,12 @@ class SplitLedger:
         """Our halves a_own^T u + c (m,) at command u (tests and diagnostics)."""
         out: F = self.problem.a_own @ u + self.shares()
         return out
+
+
+def _row_key(problem: LocalProblem, r: int) -> tuple[float, ...]:
+    """Pair row ``r`` of ``problem`` as exact values: the same row rebuilt from the same estimates is equal."""
+    a, o = problem.a_own[r], problem.a_other[r]
+    return (float(a[0]), float(a[1]), float(o[0]), float(o[1]), float(problem.b[r]), float(problem.own_first[r]))
 
 
 def _as_vector(v: object) -> F | None:

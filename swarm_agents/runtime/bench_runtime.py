@@ -28,7 +28,7 @@ from transport.keyexpr import fresh_namespace
 
 from .launcher import LaunchOptions, Swarm, Topology, chunks, free_port, run_zenoh, wait_listening
 from .node import format_ids
-from .run import RunOptions, run_memory
+from .run import RunOptions, run_memory, step_rounds
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ def breakdown(run_dir: Path) -> dict[str, float]:
         slow = max(diags.values(), key=lambda d: float(d.get("t_beacon_s", 0)) + float(d.get("t_tree_s", 0))
                    + float(d.get("t_admm_s", 0)))
         phase = float(slow.get("t_beacon_s", 0)) + float(slow.get("t_tree_s", 0)) + float(slow.get("t_admm_s", 0))
-        rounds = 1 + float(slow.get("tree_rounds", 0)) + float(slow.get("admm_rounds", 0))
+        rounds = step_rounds(slow)
         rows["beacon"].append(float(slow.get("t_beacon_s", 0)))
         rows["tree"].append(float(slow.get("t_tree_s", 0)))
         rows["admm"].append(float(slow.get("t_admm_s", 0)))

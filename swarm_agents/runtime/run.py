@@ -19,6 +19,7 @@ import datetime as _dt
 import json
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -346,10 +347,17 @@ def answer_counts(records: list[StepRecord], n: int) -> tuple[dict[str, int], di
     return total, {str(r): c for r, c in per.items()}
 
 
+def step_rounds(diag: Mapping[str, float]) -> float:
+    """The message rounds one robot used in a step: its ``step_rounds`` diagnostic (the beacon, the tree rounds
+    before C-ADMM and C-ADMM's; overlapped tree rounds are C-ADMM rounds); older recordings: 1 + tree + C-ADMM."""
+    if "step_rounds" in diag:
+        return float(diag["step_rounds"])
+    return 1.0 + float(diag.get("tree_rounds", 0)) + float(diag.get("admm_rounds", 0))
+
+
 def _rounds_per_step(records: list[StepRecord]) -> dict[str, float | None]:
-    """Message rounds of a step (1 beacon + tree + C-ADMM, the most any robot used): median and max."""
-    per = [max((1 + d.get("tree_rounds", 0) + d.get("admm_rounds", 0) for d in r.diags.values()), default=0)
-           for r in records if r.diags]
+    """Message rounds of a step (the most any robot used): median and max."""
+    per = [max((step_rounds(d) for d in r.diags.values()), default=0.0) for r in records if r.diags]
     return {"median": _median([float(v) for v in per]), "max": float(max(per)) if per else None}
 
 

@@ -43,7 +43,8 @@ def admm_to_wire(step: int, p: AdmmPacket) -> wire.AdmmMsg:
     # every receiver validates what arrives
     return wire.AdmmMsg.unchecked(rid=p.sender, step=step, iteration=p.iteration, own=p.own, copies=dict(p.copies),
                                   aux=dict(p.duals), streak=p.streak, done=p.done, round=p.round, phase=p.phase,
-                                  gifts=dict(p.gifts), short=p.short)
+                                  gifts=dict(p.gifts), short=p.short,
+                                  tree=None if p.tree is None else tree_to_wire(step, p.tree))
 
 
 class BadPhase(ValueError):
@@ -58,7 +59,8 @@ def admm_from_wire(m: wire.AdmmMsg) -> core.AdmmIn:
     phase: Phase = m.phase  # type: ignore[assignment]
     return core.AdmmIn(m.step, AdmmPacket(sender=m.rid, round=m.round, iteration=m.iteration, phase=phase,
                                           own=np.asarray(m.own), copies=copies, streak=m.streak, done=m.done,
-                                          duals=duals, gifts=dict(m.gifts), short=m.short))
+                                          duals=duals, gifts=dict(m.gifts), short=m.short,
+                                          tree=None if m.tree is None else tree_from_wire(m.tree).msg))
 
 
 _PHASES = frozenset(get_args(Phase))

@@ -230,3 +230,126 @@ def test_targets_of_a_row_sum_to_the_row() -> None:
         t = led.targets(z[i], row_partner_values(pb, {p: z[p] for p in pb.partners}))
         np.add.at(total, local_rows(rows, i), t)
     np.testing.assert_allclose(total, rows.b, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------ rows that change
+def two_trees(seed: int) -> tuple[ControlConfig, RowSet, RowSet, F]:
+    """``tight_state``'s swarm with two row sets that differ only in the tree: the LCT under the nominal
+    controls, and under the reversed ones (as when the agreement ends on another tree than the one in force)."""
+    n_x, n_y, n = 8, 6, 48
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(n_x) * 0.2, np.arange(n_y) * 0.2)
+    x = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    x = x - x.mean(axis=0) + rng.uniform(-0.03, 0.03, x.shape)
+    cfg = ControlConfig()
+    cov = np.tile(np.diag([0.003, 0.004]), (n, 1, 1))
+    u_nom = problem.nominal_control(x, rng.uniform(-1.5, 1.5, (n, 2)), cfg)
+    spec = MethodSpec.for_method("central-lct", cfg)
+    edges = problem.candidate_edges(x, cfg.r_comm_m, None)
+    t_a = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [0] * n)
+    t_b = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, -u_nom), [0] * n)
+    assert len(set(t_a.edges) ^ set(t_b.edges)) >= 4
+    return cfg, problem.build_rows(cfg, spec, x, cov, edges, t_a.edges), \
+        problem.build_rows(cfg, spec, x, cov, edges, t_b.edges), u_nom
+
+
+def _row_keys(rows: RowSet) -> list[tuple[float, ...]]:
+    return [(int(rows.pi[r]), int(rows.pj[r]), *map(float, rows.ai[r]), *map(float, rows.aj[r]), float(rows.b[r]))
+            for r in range(rows.b.shape[0])]
+
+
+@pytest.mark.parametrize(("seed", "p"), [(0, 0.0), (1, 0.3), (2, 0.5)])
+def test_shares_never_sum_past_the_row_while_robots_switch_rows(seed: int, p: float) -> None:
+    """Every robot switches from the first tree's rows to the second's at its own round (``AdmmAgent.rebase``, as
+    when each robot's tree agreement ends), under loss. At every round, for every row that both of its robots
+    hold at that moment: c_i + c_j <= b (re-derived here from the two RowSets, not from the ledgers' own
+    bookkeeping). Slack keeps moving on the rows both sets share, and every robot ends certified or not with
+    the rows holding wherever both robots are certified."""
+    cfg, old, new, u_nom = two_trees(seed)
+    n = u_nom.shape[0]
+    rng = np.random.default_rng(seed)
+    switch = rng.integers(2, 9, n)
+    sets = {"old": (old, _row_keys(old), [local_rows(old, i) for i in range(n)]),
+            "new": (new, _row_keys(new), [local_rows(new, i) for i in range(n)])}
+    holds = ["old"] * n
+    worst = [-np.inf]
+    checked = [0]
+
+    def observe(rnd: int, agents: list[AdmmAgent]) -> None:  # type: ignore[override]
+        for i, a in enumerate(agents):
+            if holds[i] == "old" and rnd >= switch[i] and not a.finished:
+                a.rebase(LocalProblem.from_rows(i, new, u_nom[i]))
+                a.held = False
+                holds[i] = "new"
+            elif holds[i] == "old":
+                a.held = True
+        total: dict[tuple[float, ...], list[float]] = {}
+        for i, a in enumerate(agents):
+            _, keys, index = sets[holds[i]]
+            led = a.ledger
+            assert led is not None
+            for k, c in zip(index[i], led.shares(), strict=True):
+                total.setdefault(keys[k], []).append(float(c))
+        for key, shares in total.items():
+            if len(shares) == 2:  # both robots hold this row now
+                worst[0] = max(worst[0], shares[0] + shares[1] - key[-1])
+                checked[0] += 1
+
+    res = run_sync(cfg, old, u_nom, max_iter=16, drop=lossy(p, seed), observer=observe)  # type: ignore[arg-type]
+    assert holds == ["new"] * n
+    assert checked[0] > 5000
+    assert worst[0] <= 1e-12
+    ok = np.array([r.applied == "certified" for r in res.results])
+    pair, single = new.residuals(res.u)
+    both = ok[new.pi] & ok[new.pj]
+    assert both.sum() > 0.5 * both.shape[0]
+    assert pair[both].min(initial=0.0) >= -1e-9
+    assert single[ok[new.si]].min(initial=0.0) >= -1e-9
+
+
+def test_after_a_switch_of_rows_the_answer_converges_to_the_new_central_optimum() -> None:
+    """Every robot switches to the second tree's rows at round 5; with enough rounds the certified answer
+    satisfies every row of the second set and its cost lies between the central optimum of those rows and the
+    optimum of the rows tightened by delta (both by CentralQp)."""
+    cfg, old, new, u_nom = two_trees(3)
+
+    def observe(rnd: int, agents: list[AdmmAgent]) -> None:  # type: ignore[override]
+        for i, a in enumerate(agents):
+            if rnd == 5:
+                a.rebase(LocalProblem.from_rows(i, new, u_nom[i]))
+
+    res = run_sync(cfg, old, u_nom, max_iter=200, observer=observe)  # type: ignore[arg-type]
+    assert all(r.applied == "certified" for r in res.results)
+    pair, single = new.residuals(res.u)
+    assert pair.min() >= -1e-9 and single.min(initial=0.0) >= -1e-9
+    qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
+    star = qp.solve(new, u_nom)
+    tight = qp.solve(dataclasses.replace(new, b=new.b - cfg.admm_delta_mps), u_nom)
+    assert star.status == "optimal" and tight.status == "optimal"
+    cost = float(((res.u - u_nom) ** 2).sum())
+    assert float(((star.u - u_nom) ** 2).sum()) - 1e-7 <= cost <= float(((tight.u - u_nom) ** 2).sum()) + 1e-5
+
+
+def test_a_rebased_ledger_keeps_the_split_of_every_unchanged_row() -> None:
+    """``SplitLedger.rebased``: a row present in both problems keeps given and received exactly; a new row starts
+    at the half split (given = received = 0)."""
+    cfg, old, new, u_nom = two_trees(4)
+    rid = next(i for i in range(u_nom.shape[0])
+               if len(local_rows(old, i)) != len(local_rows(new, i)))
+    pa, pb = LocalProblem.from_rows(rid, old, u_nom[rid]), LocalProblem.from_rows(rid, new, u_nom[rid])
+    led = SplitLedger(pa, alpha=cfg.alpha_mps, slack_weight=cfg.slack_weight)
+    rng = np.random.default_rng(0)
+    led.given[:] = rng.uniform(0, 0.01, led.given.shape)
+    led.received[:] = rng.uniform(0, 0.01, led.received.shape)
+    after = led.rebased(pb)
+    keys_a, keys_b = _row_keys(old), _row_keys(new)
+    by_key = {keys_a[k]: r for r, k in enumerate(local_rows(old, rid))}
+    kept = 0
+    for r, k in enumerate(local_rows(new, rid)):
+        src = by_key.get(keys_b[k])
+        if src is None:
+            assert after.given[r] == 0.0 and after.received[r] == 0.0
+        else:
+            assert after.given[r] == led.given[src] and after.received[r] == led.received[src]
+            kept += 1
+    assert 0 < kept < len(local_rows(new, rid))

@@ -28,11 +28,31 @@ from ._lockstep import run_step
 N_ROBOTS = 12
 
 
+class _Counting(core.AgentCore):
+    """An AgentCore that records the message rounds it publishes in: (kind, round) of every tree and C-ADMM
+    message (the beacon round is one more), counted from its effects, not from its diagnostics."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.published: set[tuple[str, int]] = set()
+
+    def handle_many(self, events, now_ns=None):  # type: ignore[no-untyped-def]
+        out = super().handle_many(events, now_ns)
+        for e in out:
+            if isinstance(e, core.Publish) and e.kind != "beacon":
+                self.published.add((e.kind, int(e.body.round)))  # type: ignore[union-attr]
+        return out
+
+
+def _rounds_used(cores: dict[int, core.AgentCore]) -> list[int]:
+    return [1 + len(c.published) for c in cores.values()]  # type: ignore[attr-defined]
+
+
 def _step0(budget: int, seed: int) -> tuple[dict[int, core.CommandOut], dict[int, core.AgentCore], World]:
     scenario = load_scenario("paper48").with_overrides(robots=N_ROBOTS, steps=1)
     cfg = dataclasses.replace(control_config(scenario), step_round_budget=budget)
     groups = [int(g) for g in group_of(scenario)]
-    cores = {r: core.AgentCore(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
+    cores: dict[int, core.AgentCore] = {r: _Counting(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
     world = World(scenario, seed=seed)
     obs = world.observe()
     first = {r: [core.ObsIn(0, obs.measured[r], obs.cov[r], obs.targets[r])] for r in cores}
@@ -43,12 +63,13 @@ def _step0(budget: int, seed: int) -> tuple[dict[int, core.CommandOut], dict[int
 
 @pytest.mark.parametrize("budget", [3, 4, 6, 8, 12])
 def test_no_robot_uses_more_rounds_than_the_budget(budget: int) -> None:
-    cmds, _, _ = _step0(budget, seed=3)
+    cmds, cores, _ = _step0(budget, seed=3)
     assert sorted(cmds) == list(range(N_ROBOTS))
-    used = [1 + int(c.diag["tree_rounds"]) + int(c.diag["admm_rounds"]) for c in cmds.values()]
+    used = _rounds_used(cores)
     assert max(used) <= budget
-    unbudgeted, _, _ = _step0(0, seed=3)
-    natural = max(1 + int(c.diag["tree_rounds"]) + int(c.diag["admm_rounds"]) for c in unbudgeted.values())
+    assert used == [int(cmds[r].diag["step_rounds"]) for r in cores]  # what summary.json counts
+    _, free, _ = _step0(0, seed=3)
+    natural = max(_rounds_used(free))
     cut = sum(c.diag["deadline_answer"] for c in cmds.values())
     assert (cut > 0) == (budget < natural)
 

@@ -29,7 +29,8 @@ def test_breakdown_is_the_median_over_steps_of_the_slowest_robot(run_dir: Path) 
         total = np.array([[float(s["diags"][r].get(p, 0.0)) for p in phases] for r in robots])
         k = int(np.argmax(total.sum(axis=1)))
         slow = s["diags"][robots[k]]
-        rounds = 1 + float(slow["tree_rounds"]) + float(slow["admm_rounds"])
+        rounds = float(slow["step_rounds"])  # the beacon, the tree rounds before C-ADMM and C-ADMM's
+        assert rounds <= 1 + float(slow["tree_rounds"]) + float(slow["admm_rounds"])
         per_step.append([*total[k], rounds, total[k].sum() / rounds,
                          sum(float(d["t_compute_s"]) for d in s["diags"].values())])
     ref = np.median(np.array(per_step), axis=0)

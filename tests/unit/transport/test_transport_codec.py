@@ -3,6 +3,8 @@ payload (random bytes, random msgpack, mutated valid messages, each specific def
 
 from __future__ import annotations
 
+import dataclasses
+
 import itertools
 from collections.abc import Callable
 from typing import Any
@@ -116,7 +118,18 @@ admm_messages = st.builds(
     st.integers(0, 1000),
     st.sampled_from(["exchange", "copies", "consensus", "final"]),
 )
-hot_messages: st.SearchStrategy[Message] = st.one_of(tree_messages, admm_messages)
+
+
+@st.composite
+def admm_with_tree(draw: st.DrawFn) -> AdmmMsg:
+    """An ADMM message carrying the sender's tree message of the same round (the overlapped agreement)."""
+    m: AdmmMsg = draw(admm_messages)
+    t: TreeMsg = draw(tree_messages)
+    inner = TreeMsg(m.rid, m.step, t.round, t.records, t.adopted, t.complete, t.have)
+    return dataclasses.replace(m, tree=inner)
+
+
+hot_messages: st.SearchStrategy[Message] = st.one_of(tree_messages, admm_messages, admm_with_tree())
 """The message kinds with a decoding fast path."""
 messages: st.SearchStrategy[Message] = st.one_of(
     st.builds(Observation, ids, steps, vec2, covariances(), vec2, st.integers(1, MAX_ROBOTS)),
@@ -306,11 +319,11 @@ def test_every_decoder_path_with_context_only_ever_raises_decode_error(msg: Mess
 
 def _obs_wire() -> dict[str, Any]:
     msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4)
-    return {"type": "obs", "v": 3, **msg.to_wire()}
+    return {"type": "obs", "v": 4, **msg.to_wire()}
 
 
 def _radio_wire() -> dict[str, Any]:
-    return {"type": "radio", "v": 3, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
+    return {"type": "radio", "v": 4, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
 
 
 def _set(field: str, value: object) -> Callable[[dict[str, Any]], None]:
@@ -357,8 +370,9 @@ def _delete(field: str) -> Callable[[dict[str, Any]], None]:
         (_set("extra", 1), "unknown_field"),
         (_set("v", 1), "bad_version"),
         (_set("v", 2), "bad_version"),
-            (_set("v", 4), "bad_version"),
-        (_set("v", "3"), "bad_version"),
+        (_set("v", 3), "bad_version"),
+        (_set("v", 5), "bad_version"),
+        (_set("v", "4"), "bad_version"),
         (_set("v", True), "bad_version"),
         (_delete("v"), "bad_version"),
         (_set("type", "teleport"), "unknown_type"),
@@ -556,6 +570,7 @@ def _set_path(wire: dict[str, Any], path: tuple[Any, ...], value: object) -> Non
 _ADMM_BASE = AdmmMsg(3, 7, 2, [0.5, -0.25], {1: [1.0, 2.0], 4: [3.0, 4.0]}, {1: [0.1, 0.2]}, 1, False, 5, "exchange")
 _TREE_BASE = TreeMsg(3, 7, 2, [NodeRecord(3, [1, 4], [0.5, 0.25], 0), NodeRecord(4, [3], [0.25], 1)],
                      [(1, 3)], False, [3, 4])
+_ADMM_TREE = dataclasses.replace(_ADMM_BASE, tree=_TREE_BASE)
 _NAN, _INF = float("nan"), float("inf")
 
 
@@ -575,6 +590,11 @@ _NAN, _INF = float("nan"), float("inf")
         (("records", 0, "group"), -1), (("records", 0, "extra"), 1), (("records", 1), [4, [3], [0.25], 1]),
         (("have",), [3, 3]), (("have",), [3.0]), (("complete",), 1), (("adopted",), [[1, 1]]),
         (("adopted",), [[1, -3]]), (("round",), -1), (("records",), {}),
+    ]],
+    *[(_ADMM_TREE, path, v) for path, v in [
+        (("tree",), 3), (("tree",), []), (("tree", "rid"), 4), (("tree", "step"), 8), (("tree", "rid"), -1),
+        (("tree", "records", 0, "nbrs"), [1, 1]), (("tree", "records", 0, "weights"), [_NAN, 0.25]),
+        (("tree", "have"), [3, 3]), (("tree", "extra"), 1), (("tree", "complete"), 1), (("tree",), None),
     ]],
 ])
 def test_fast_paths_treat_each_defect_like_the_full_checks(base: Message, path: tuple[Any, ...], value: object) -> None:
@@ -605,3 +625,12 @@ def test_unpack_then_decode_wire_is_decode() -> None:
     with pytest.raises(DecodeError) as exc:
         codec.unpack(msgpack.packb([1, 2]))
     assert exc.value.reason == "not_a_map"
+
+
+def test_a_tree_message_inside_an_admm_message_round_trips_and_must_name_the_same_sender() -> None:
+    got = decode(encode(_ADMM_TREE), AdmmMsg)
+    assert got == _ADMM_TREE and got.tree == _TREE_BASE
+    assert decode(encode(_ADMM_BASE), AdmmMsg).tree is None
+    with pytest.raises(InvalidMessage) as exc:
+        dataclasses.replace(_ADMM_BASE, tree=dataclasses.replace(_TREE_BASE, rid=4))
+    assert exc.value.reason == "sender_mismatch"

@@ -1,0 +1,133 @@
+"""The tree agreement inside the C-ADMM rounds (``ControlConfig.tree_overlap``, docs/algorithms.md "Tree and C-ADMM in
+the same rounds"): the same tree as the agreement run first, fewer message rounds, and commands that solve the
+same central problem.
+
+References: the tree of the sequential protocol (``tree_overlap = False``) and the LCT computed centrally from the
+same estimates (:func:`tree.lct` on :func:`problem.edge_weights`), the central QP (:class:`CentralQp`) on rows
+rebuilt here with :func:`problem.build_rows`, and the message rounds counted from the cores' published messages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+import numpy as np
+import pytest
+
+from sim_server.radio import neighbors_of
+from sim_server.scenario import group_of, load_scenario
+from sim_server.world import World
+from swarm_agents.core import agent as core
+from swarm_agents.core import problem, tree
+from swarm_agents.core.config import MethodSpec
+from swarm_agents.core.qp import CentralQp
+from swarm_agents.runtime.setup import control_config
+
+from ._lockstep import run_step
+
+N_ROBOTS = 48
+
+
+class _Counting(core.AgentCore):
+    """Records (kind, round) of every tree and C-ADMM message it publishes."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.published: set[tuple[str, int]] = set()
+
+    def handle_many(self, events, now_ns=None):  # type: ignore[no-untyped-def]
+        out = super().handle_many(events, now_ns)
+        for e in out:
+            if isinstance(e, core.Publish) and e.kind != "beacon":
+                self.published.add((e.kind, int(e.body.round)))  # type: ignore[union-attr]
+        return out
+
+
+def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = None):  # type: ignore[no-untyped-def]
+    scenario = load_scenario("paper48").with_overrides(robots=N_ROBOTS, steps=1)
+    cfg = dataclasses.replace(control_config(scenario), tree_overlap=overlap)
+    if max_iter is not None:
+        cfg = dataclasses.replace(cfg, admm_max_iter=max_iter)
+    groups = [int(g) for g in group_of(scenario)]
+    cores = {r: _Counting(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
+    world = World(scenario, seed=seed)
+    obs = world.observe()
+    first = {r: [core.ObsIn(0, obs.measured[r], obs.cov[r], obs.targets[r])] for r in cores}
+    rng = random.Random(seed)
+
+    def lose(sender: int, receiver: int, pub: core.Publish) -> bool:
+        return pub.kind != "beacon" and rng.random() < drop
+
+    cmds, now = run_step(cores, 0, first, dict(enumerate(neighbors_of(world.radio_links(), N_ROBOTS))),
+                         lose=lose if drop > 0 else None)
+    assert now == 0  # every round was closed by arrivals or known losses: no deadline fired
+    return cmds, cores, world, obs, cfg
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_overlapped_agreement_gives_the_central_tree_in_fewer_rounds(seed: int) -> None:
+    """Step 0 of paper48, no loss: with the tree inside the C-ADMM rounds every robot enforces the same edges as
+    with the tree first, both equal the LCT built centrally from the same estimates, the step uses fewer message
+    rounds (saved: about the tree's rounds after the first), and the commands of both runs are within the
+    C-ADMM tolerance of the central QP on those rows."""
+    seq, seq_cores, world, obs, cfg = _step0(seed, overlap=False)
+    ovl, ovl_cores, _, _, _ = _step0(seed, overlap=True)
+    assert sorted(seq) == sorted(ovl) == list(range(N_ROBOTS))
+    # the tree: sequential == overlapped == central
+    x, cov = obs.measured, obs.cov
+    spec = MethodSpec.for_method("central-lct", cfg)
+    edges = problem.candidate_edges(x, cfg.r_comm_m, world.radio_links())
+    u_nom = np.array([ovl[r].u_nom for r in range(N_ROBOTS)])
+    ref = tree.lct(list(range(N_ROBOTS)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom),
+                   [int(g) for g in group_of(load_scenario("paper48"))])
+    for r in range(N_ROBOTS):
+        assert ovl_cores[r].prev_tree == seq_cores[r].prev_tree
+        assert set(ovl_cores[r].prev_tree) == {e for e in ref.edges if r in e}
+    # rounds, counted from what the robots published
+    used_seq = max(1 + len(c.published) for c in seq_cores.values())
+    used_ovl = max(1 + len(c.published) for c in ovl_cores.values())
+    tree_rounds = max(int(seq[r].diag["tree_rounds"]) for r in seq)
+    print(f"seed {seed}: rounds {used_seq} -> {used_ovl}, tree rounds {tree_rounds}")
+    assert used_ovl <= used_seq - (tree_rounds - 2)
+    assert sum(int(ovl[r].diag["tree_rebased"]) for r in ovl) > 0  # step 0 has no tree in force: rows change
+    # the commands: both solve the central problem of the agreed tree
+    rows = problem.build_rows(cfg, spec, x, cov, edges, ref.edges)
+    star = CentralQp(cfg.alpha_mps, cfg.slack_weight).solve(rows, u_nom)
+    assert star.status == "optimal"
+    for cmds in (seq, ovl):
+        u = np.array([cmds[r].u for r in range(N_ROBOTS)])
+        err = np.hypot(*(u - star.u).T)
+        assert np.median(err) <= 0.006 and err.max() <= 0.06
+
+
+@pytest.mark.parametrize(("seed", "drop", "max_iter"), [(3, 0.2, None), (4, 0.4, None), (5, 0.2, 4)])
+def test_under_loss_every_robot_answers_and_certified_commands_hold_the_rows_both_robots_hold(
+        seed: int, drop: float, max_iter: int | None) -> None:
+    """Tree and C-ADMM messages lost at random (also with a budget smaller than the tree's rounds): every robot
+    sends a command, no robot waits for a round deadline, and wherever both robots of a row are certified the
+    row of the central problem rebuilt from the same estimates holds (a safety row once both heard each other's
+    beacon, a connectivity row once both enforce the edge)."""
+    cmds, cores, world, obs, cfg = _step0(seed, overlap=True, drop=drop, max_iter=max_iter)
+    assert sorted(cmds) == list(range(N_ROBOTS))
+    x, cov = obs.measured, obs.cov
+    spec = MethodSpec.for_method("central-lct", cfg)
+    safety = problem.candidate_edges(x, cfg.r_comm_m, world.radio_links())
+    held = {r: set(cores[r].prev_tree) for r in cores}
+    rows = problem.build_rows(cfg, spec, x, cov, safety, sorted(set().union(*held.values())))
+    u = np.array([cmds[r].u for r in range(N_ROBOTS)])
+    ok = np.array([cmds[r].diag["certified"] == 1.0 for r in range(N_ROBOTS)])
+    pair, single = rows.residuals(u)
+    both = ok[rows.pi] & ok[rows.pj]
+    conn = rows.kind == problem.CONNECTIVITY
+    edge_held = np.array([(int(a), int(b)) in held[int(a)] and (int(a), int(b)) in held[int(b)]
+                          for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
+    heard = {r: set(cores[r].s.beacons) for r in cores}  # type: ignore[union-attr]
+    mutual = np.array([int(b) in heard[int(a)] and int(a) in heard[int(b)]
+                       for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
+    check = both & np.where(conn, edge_held, mutual)
+    print(f"seed {seed} drop {drop}: {int(ok.sum())}/{N_ROBOTS} certified, {int(check.sum())}/{rows.b.shape[0]} "
+          "rows checked")
+    assert check.sum() >= 0.25 * rows.b.shape[0]
+    assert pair[check].min() >= -1e-9
+    assert single[ok[rows.si]].min(initial=0.0) >= -1e-9
