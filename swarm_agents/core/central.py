@@ -2,7 +2,8 @@
 
 This is the reference the decentralised agents are graded against (``central-lct``) and the home of the
 baselines of ALGORITHMS.md 8.4 (``mccst``, ``fixed-lct``, ``fixed-graph``, ``nominal``). Pure: it takes
-estimates and radio links, returns commands and diagnostics.
+estimates and radio links, returns commands and diagnostics. Its graph follows ``ControlConfig.graph``
+(docs/algorithms.md, "The communication graph").
 """
 
 from __future__ import annotations
@@ -59,19 +60,32 @@ class CentralPlanner:
         self.tree = chosen
         return chosen, status, fell_back
 
+    def graph(self, x_hat: F, links: Iterable[Edge] | None, live: Sequence[int]) -> list[Edge]:
+        """The communication graph among the ``live`` robots (sorted, i < j): pairs measured within R_c that are
+        radio ``links`` (``graph = "measured-and-heard"``; None: every pair), or, with ``graph = "measured"``,
+        every pair measured within R_c whatever the radio (docs/algorithms.md, "The communication graph")."""
+        live_set = set(live)
+        use = None if self.cfg.graph == "measured" else links
+        if use is None:
+            # only the live robots' estimates are meaningful (the others may be placeholders)
+            ids = sorted(live_set)
+            sub = problem.candidate_edges(x_hat[ids], self.cfg.r_comm_m, None)
+            return sorted((ids[a], ids[b]) for a, b in sub)
+        return [e for e in problem.candidate_edges(x_hat, self.cfg.r_comm_m, use)
+                if e[0] in live_set and e[1] in live_set]
+
     def plan(self, x_hat: F, cov: F, targets: F, links: Iterable[Edge] | None,
              live: Sequence[int] | None = None) -> Plan:
-        """Commands for every robot from estimates x_hat (N,2), cov (N,2,2), targets (N,2)."""
+        """Commands for every robot from estimates x_hat (N,2), cov (N,2,2), targets (N,2) and the step's radio
+        ``links`` (read only with ``graph = "measured-and-heard"``; None: every pair can hear every other)."""
         n = x_hat.shape[0]
         u_nom = problem.nominal_control(x_hat, targets, self.cfg)
         if not self.spec.constrained:
             return Plan(u_nom, u_nom, (), "ok", False, None, 0)
         live_ids = list(range(n)) if live is None else sorted(live)
-        live_set = set(live_ids)
-        edges = [e for e in problem.candidate_edges(x_hat, self.cfg.r_comm_m, links)
-                 if e[0] in live_set and e[1] in live_set]
+        edges = self.graph(x_hat, links, live_ids)
         tree, status, fell_back = self.select_tree(edges, x_hat, cov, u_nom, live_ids)
-        if links is not None and fell_back:
+        if links is not None and fell_back and self.cfg.graph == "measured-and-heard":
             # a kept edge whose robots are out of radio range cannot be held by communication: same rule as
             # the agents, which only couple with robots they hear
             radio = {(min(a, b), max(a, b)) for a, b in links}

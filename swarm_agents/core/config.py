@@ -19,6 +19,8 @@ Estimator = Literal["raw", "kalman"]
 AdmmVariant = Literal["one-exchange", "two-exchange"]
 LocalSolver = Literal["daqp", "osqp"]
 UncertifiedAnswer = Literal["iterate", "least-violating"]
+GraphReading = Literal["measured-and-heard", "measured"]
+GRAPH_READINGS = ("measured-and-heard", "measured")
 
 METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
 
@@ -59,6 +61,11 @@ class ControlConfig:
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()
+    # The communication graph (docs/algorithms.md, "The communication graph"). "measured-and-heard" (default): a
+    # pair is an edge when its measured distance is <= r_comm_m AND the robots hear each other (the radio).
+    # "measured": measured distance <= r_comm_m only (the paper's section II); central methods only: a dec-lct
+    # robot cannot keep an edge with a robot whose messages never reach it (MethodSpec.for_method refuses it).
+    graph: GraphReading = "measured-and-heard"
     mccst_uncertain_safety: bool = False
     slack_weight: float = 1e4
     estimator: Estimator = "raw"
@@ -102,6 +109,8 @@ class ControlConfig:
             _pos(name, float(getattr(self, name)), zero_ok=True)
         if self.rows not in ("certified", "faithful", "deterministic"):
             raise ConfigError(f"rows: must be certified, faithful or deterministic, got {self.rows!r}")
+        if self.graph not in GRAPH_READINGS:
+            raise ConfigError(f"graph: must be measured-and-heard or measured, got {self.graph!r}")
         if self.estimator not in ("raw", "kalman"):
             raise ConfigError(f"estimator: must be raw or kalman, got {self.estimator!r}")
         if self.admm_variant not in ("one-exchange", "two-exchange"):
@@ -191,6 +200,10 @@ class MethodSpec:
     def for_method(cls, method: str, cfg: ControlConfig) -> MethodSpec:
         if method not in METHODS:
             raise ConfigError(f"method: must be one of {', '.join(METHODS)}, got {method!r}")
+        if method == "dec-lct" and cfg.graph == "measured":
+            raise ConfigError("graph: \"measured\" is for the central methods; a dec-lct robot keeps edges only with "
+                              "robots whose messages reach it, so use graph = \"measured-and-heard\" (the default) "
+                              "with dec-lct (docs/algorithms.md, \"The communication graph\")")
         fam = cfg.rows
         if method == "nominal":
             return cls(method, constrained=False)

@@ -4,11 +4,11 @@ Shared by the central planner (all robots at once) and by each agent (its own pa
 always evaluated in canonical order (i < j) with the elementwise row builders of :mod:`barrier`, so an
 agent's rows and weights are bit-identical to the central planner's.
 
-Conventions of this implementation [OURS, documented in README]: the communication graph is the set of
-pairs that are both measured within range (d_hat <= R_c, ALGORITHMS.md 1) and linked by the radio (true
-range, ARCHITECTURE.md 4); robots can only couple with robots they can hear. Safety pairs are the graph's
-edges (8.2 "all pairs with d_hat <= R_c"). Fallback tree edges farther than R_c keep their connectivity rows
-only (9a).
+Conventions of this implementation (docs/algorithms.md, "The communication graph"): the communication graph
+is the set of pairs measured within range (d_hat <= R_c) and, with ``graph = "measured-and-heard"`` (the
+default, and always for dec-lct), linked by the radio: robots can only couple with robots they hear. With
+``graph = "measured"`` (central methods) the radio plays no part. Safety pairs are the graph's edges (8.2 "all
+pairs with d_hat <= R_c"). Fallback tree edges farther than R_c keep their connectivity rows only (9a).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barrier
+from . import barrier, graph
 from .config import ControlConfig, MethodSpec
 from .tree import Edge
 
@@ -35,19 +35,15 @@ def nominal_control(x_hat: F, target: F, cfg: ControlConfig) -> F:
 
 
 def candidate_edges(x_hat: F, r_comm: float, links: Iterable[Edge] | None) -> list[Edge]:
-    """Graph edges: radio links (or all pairs when links is None) with measured distance <= R_c."""
-    n = x_hat.shape[0]
+    """Graph edges, sorted (i < j): the radio links with measured distance <= R_c, or, when links is None, every
+    pair measured within R_c (:func:`graph.measured_pairs`; x_hat must then be finite)."""
     if links is None:
-        iu, ju = np.triu_indices(n, 1)
-        pairs = np.stack([iu, ju], axis=1)
-    else:
-        lst = sorted({(min(a, b), max(a, b)) for a, b in links if a != b})
-        pairs = np.array(lst, dtype=np.int64).reshape(-1, 2)
+        return graph.measured_pairs(x_hat, r_comm)
+    lst = sorted({(min(a, b), max(a, b)) for a, b in links if a != b})
+    pairs = np.array(lst, dtype=np.int64).reshape(-1, 2)
     if pairs.shape[0] == 0:
         return []
-    dx = x_hat[pairs[:, 0]] - x_hat[pairs[:, 1]]
-    d = np.sqrt(dx[:, 0] * dx[:, 0] + dx[:, 1] * dx[:, 1])
-    keep = d <= r_comm
+    keep = graph.pair_distance(x_hat[pairs[:, 0]], x_hat[pairs[:, 1]]) <= r_comm
     return [(int(a), int(b)) for a, b in pairs[keep]]
 
 

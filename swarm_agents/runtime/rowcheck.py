@@ -4,7 +4,8 @@ certified answer").
 For every recorded step the central problem is rebuilt from what the robots reported: each command's estimate
 (``est_x``, ``est_y``, ``est_c..`` in its diagnostics), the radio of that step (true positions before the step,
 ``pairs_within`` R_c: the sim's own radio model, without link loss), the pairs measured within R_c among those
-links (the safety pairs) and the recorded tree edges, with :func:`problem.build_rows`, the row builder the
+links (the safety pairs; every pair measured within R_c with ``graph = "measured"``) and the recorded tree
+edges, with :func:`problem.build_rows`, the row builder the
 central planner uses. The applied commands are then evaluated on every pair and obstacle row.
 
 Rows the robots could not both hold (a neighbour that did not hear the other, a tree edge only one end
@@ -78,6 +79,8 @@ def rebuilt_steps(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: i
         x, c, have = _estimates(st["diags"], n)
         ij, _ = pairs_within(truth_before, scenario.radio.range_m)
         links = [(int(a), int(b)) for a, b in ij if have[a] and have[b]]
+        if cfg.graph == "measured":
+            links = [(a, b) for a in range(n) for b in range(a + 1, n) if have[a] and have[b]]
         safety = problem.candidate_edges(np.nan_to_num(x), cfg.r_comm_m, links)
         tree = [(min(a, b), max(a, b)) for a, b in st["edges"] if have[a] and have[b]]
         robots = [r for r in range(n) if have[r]]

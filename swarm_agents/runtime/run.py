@@ -30,7 +30,7 @@ from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
 from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
-from swarm_agents.core.config import METHODS, ConfigError, ControlConfig
+from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, MethodSpec
 from transport.droplog import merge_counts
 from transport.fault import FaultPlan, Partition
 from transport.keyexpr import fresh_namespace
@@ -112,6 +112,7 @@ def load(opts: RunOptions) -> Prepared:
     if opts.sigma is not None:
         overrides.update(sigma_s=opts.sigma, sigma_o=opts.sigma, sigma_c=opts.sigma)
     cfg = control_config(scenario, overrides)
+    MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
     try:
         faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
                            duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
@@ -291,6 +292,7 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                    bad_messages_dropped=int(stats.get("bad_messages_dropped", 0)),
                    extra={
                        "estimator": p.cfg.estimator, "sigma": [p.cfg.sigma_s, p.cfg.sigma_o, p.cfg.sigma_c],
+                       "graph": p.cfg.graph,
                        "steps_requested": p.steps, "wall_s": wall_s,
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),

@@ -200,3 +200,44 @@ def test_dec_lct_is_not_a_central_method() -> None:
     cfg, _, _, _, groups = instance(0)
     with pytest.raises(ValueError, match="dec-lct"):
         CentralPlanner(cfg, "dec-lct", groups)
+
+
+# ---------------------------------------------------------------------------------- the graph reading
+def bridge_instance() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """Two 3 x 2 clusters (spacing 0.25) joined by exactly one measured pair, robots 5 and 6 (0.552 m apart)."""
+    a = np.array([(c * 0.25, r * 0.25) for r in range(2) for c in range(3)])
+    x = np.vstack([a, a + np.array([1.05, 0.3])])
+    targets = x + np.array([0.05, 0.0])
+    return x, np.tile(ref.COV, (N, 1, 1)), targets, [0] * 6 + [1] * 6
+
+
+def test_the_graph_reading_changes_the_central_graph_when_a_measured_edge_is_not_heard() -> None:
+    """The radio misses the one measured pair between the clusters: measured-and-heard leaves it out (the graph
+    is disconnected, the tree a forest), measured keeps it (the tree spans, through it, and its safety row is in
+    the QP). Reference: the brute-force measured pairs and networkx."""
+    x, cov, targets, groups = bridge_instance()
+    measured = ref_edges(x, 0.6)
+    assert (5, 6) in measured
+    h = nx.Graph(measured)
+    assert list(nx.bridges(h)) == [(5, 6)] or set(nx.bridges(h)) == {(5, 6)}
+    links = [e for e in measured if e != (5, 6)]  # (5, 6) is not heard
+    heard = CentralPlanner(ControlConfig(alpha_mps=ALPHA), "central-lct", groups)
+    paper = CentralPlanner(ControlConfig(alpha_mps=ALPHA, graph="measured"), "central-lct", groups)
+    live = list(range(N))
+    assert heard.graph(x, links, live) == links
+    assert paper.graph(x, links, live) == measured
+    p_heard, p_paper = heard.plan(x, cov, targets, links), paper.plan(x, cov, targets, links)
+    assert p_heard.tree_status == "graph_disconnected" and (5, 6) not in p_heard.tree
+    assert p_paper.tree_status == "ok" and (5, 6) in p_paper.tree
+    assert nx.is_tree(nx.Graph(p_paper.tree)) and len(p_paper.tree) == N - 1
+    assert p_paper.n_pair_rows - p_heard.n_pair_rows == 1 + 4 * (len(p_paper.tree) - len(p_heard.tree))
+
+
+def test_measured_graph_ignores_placeholder_estimates_of_dead_robots() -> None:
+    x, _, _, groups = bridge_instance()
+    x = x.copy()
+    x[3] = x[4]  # robot 3 is dead: its row is a stale placeholder on top of robot 4
+    planner = CentralPlanner(ControlConfig(alpha_mps=ALPHA, graph="measured"), "central-lct", groups)
+    live = [r for r in range(N) if r != 3]
+    assert planner.graph(x, None, live) == [e for e in ref_edges(x, 0.6) if 3 not in e]
+

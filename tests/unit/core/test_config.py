@@ -110,3 +110,28 @@ def test_gamma_s_dt_above_one_is_rejected() -> None:
 def test_unknown_method_is_rejected_and_named() -> None:
     with pytest.raises(ConfigError, match="method"):
         MethodSpec.for_method("dec-mst", ControlConfig())
+
+
+# ---------------------------------------------------------------------------------- the graph reading
+def test_graph_reading_defaults_to_measured_and_heard_and_parses_both_readings() -> None:
+    assert ControlConfig().graph == "measured-and-heard"
+    for reading in ("measured-and-heard", "measured"):
+        assert ControlConfig.from_mapping({"graph": reading}).graph == reading
+        assert ControlConfig.from_mapping({}, graph=reading).graph == reading
+
+
+@pytest.mark.parametrize(("key", "value"), [("graph", "heard"), ("graph", 1), ("graph", "")])
+def test_bad_graph_reading_is_one_line_naming_the_field(key: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=f"^{key}:") as err:
+        ControlConfig.from_mapping({key: value})
+    assert "\n" not in str(err.value)
+
+
+def test_dec_lct_refuses_the_measured_reading_in_one_line() -> None:
+    cfg = ControlConfig(graph="measured")
+    with pytest.raises(ConfigError, match=r'^graph: "measured" is for the central methods') as err:
+        MethodSpec.for_method("dec-lct", cfg)
+    assert "\n" not in str(err.value) and "measured-and-heard" in str(err.value)
+    for method in ("central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
+        MethodSpec.for_method(method, cfg)
+    MethodSpec.for_method("dec-lct", ControlConfig())

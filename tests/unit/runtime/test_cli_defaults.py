@@ -36,3 +36,21 @@ def test_a_lossy_memory_run_with_the_default_deadline_misses_no_command(tmp_path
     summary = json.loads((out / "summary.json").read_text())
     assert summary["messages_dropped_by_fault"] > 0
     assert summary["missing_commands"] == 0
+
+
+def test_graph_reading_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--control graph=measured reaches the config (summary.json says so); with dec-lct it is a one-line error and
+    exit code 2 before anything runs; a bad value names the field."""
+    out = tmp_path / "central"
+    assert main(["run", "--transport", "memory", "--method", "central-lct", "--robots", "8", "--steps", "2",
+                 "--control", "graph=measured", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["graph"] == "measured"
+    capsys.readouterr()
+    for argv, field in ((["--method", "dec-lct", "--control", "graph=measured"], "graph"),
+                        (["--method", "central-lct", "--control", "graph=heard"], "graph")):
+        dec = tmp_path / "bad"
+        assert main(["run", "--transport", "memory", "--steps", "2", *argv, "--out", str(dec), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"swarm run: error: {field}:") and err.count("\n") == 1, err
+        assert not dec.exists()
