@@ -3,7 +3,8 @@
 * safety margin = min(robot margin, obstacle margin), with
   robot margin = min_{i<j} ||x_i - x_j|| - R_s and obstacle margin = min_{i,o} ||x_i - x_o|| - R_o
   (R_s, R_o = the paper's 0.06 and 0.23, taken from ``[control]`` r_safe_m and r_obs_m);
-* lambda2 = second-smallest eigenvalue of L = D - A, A_ij = 1 iff 0 < ||x_i - x_j|| <= R_c, over the live
+* lambda2 = second-smallest eigenvalue of L = D - A, A_ij = 1 iff 0 < ||x_i - x_j|| <= R_c (and, with line of
+  sight on, no obstacle disc blocks the true segment: the radio's own rule, sim_server/radio.py), over the live
   robots, and the same for each subgroup's induced subgraph L[V_m];
 * control perturbation = (1/N) sum_i ||u_i - u_nom_i||^2 and task distance = (1/N) sum_i ||x_i - c_i||,
   both averaged over the live robots;
@@ -29,7 +30,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
-from sim_server.radio import pairs_within
+from sim_server.radio import links, pairs_within
 from sim_server.scenario import Scenario, ScenarioError, group_of
 
 DENSE_MAX = 200
@@ -57,6 +58,8 @@ class MetricSpec:
     obstacles: tuple[tuple[float, float], ...]
     group: tuple[int, ...]
     dense_max: int = DENSE_MAX
+    los: bool = False
+    """lambda2 over links with a clear line of sight only (scenario ``radio.los``)."""
     _obstacles: NDArray[np.float64] = field(init=False, repr=False)
     _group: NDArray[np.int64] = field(init=False, repr=False)
 
@@ -78,7 +81,8 @@ class MetricSpec:
                           obstacle_threshold_m=_control_float(scenario, "r_obs_m", 0.23),
                           range_m=scenario.radio.range_m, robot_diameter_m=scenario.world.robot_diameter_m,
                           obstacle_radius_m=scenario.world.obstacle_radius_m,
-                          obstacles=scenario.world.obstacles, group=tuple(int(g) for g in group_of(scenario)))
+                          obstacles=scenario.world.obstacles, group=tuple(int(g) for g in group_of(scenario)),
+                          los=scenario.radio.los)
 
 
 @dataclass(frozen=True)
@@ -106,11 +110,13 @@ class StepMetrics:
     obstacle_hits: tuple[tuple[int, int], ...]
 
 
-def adjacency(positions: NDArray[np.float64], range_m: float) -> csr_matrix:
-    """Unweighted adjacency A_ij = 1 iff 0 < ||x_i - x_j|| <= range_m, sparse (N, N), symmetric."""
+def adjacency(positions: NDArray[np.float64], range_m: float, obstacles: NDArray[np.float64] | None = None,
+              obstacle_radius_m: float = 0.0) -> csr_matrix:
+    """Unweighted adjacency A_ij = 1 iff 0 < ||x_i - x_j|| <= range_m (and, given ``obstacles``, the segment is
+    not blocked: :func:`sim_server.radio.links`), sparse (N, N), symmetric."""
     n = positions.shape[0]
-    pairs, dist = pairs_within(positions, range_m)
-    pairs = pairs[dist > 0.0]
+    pairs = np.array(links(positions, range_m, obstacles=obstacles, obstacle_radius_m=obstacle_radius_m),
+                     dtype=np.int64).reshape(-1, 2)
     rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
     cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
     return csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
@@ -176,7 +182,7 @@ def evaluate(spec: MetricSpec, step: int, positions: NDArray[np.float64], target
     robot_margin = min_rr - spec.robot_threshold_m
     obstacle_margin = min_ro - spec.obstacle_threshold_m
 
-    adj = adjacency(x, spec.range_m)
+    adj = adjacency(x, spec.range_m, spec._obstacles if spec.los else None, spec.obstacle_radius_m)
     live_idx = np.flatnonzero(alive)
     lam = lambda2_of(adj[live_idx][:, live_idx], spec.dense_max)
     groups = []

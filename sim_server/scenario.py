@@ -175,14 +175,19 @@ class NoiseSpec:
 
 @dataclass(frozen=True)
 class RadioSpec:
-    """Communication range R_c and the per-link, per-step loss probability of the radio model."""
+    """Communication range R_c, the per-link, per-step loss probability of the radio model, and line of sight:
+    with ``los`` an obstacle disc (world.obstacle_radius_m) that the true segment between two robots passes
+    strictly inside blocks their link (sim_server/radio.py), and the robots' tree may not use a pair whose
+    measured segment it blocks (ControlConfig.los_radius_m)."""
 
     range_m: float
     link_loss: float = 0.0
+    los: bool = False
 
     def __post_init__(self) -> None:
         _finite_pos(self.range_m, "radio.range_m")
         _check(0.0 <= self.link_loss < 1.0, "radio.link_loss", f"must lie in [0, 1), got {self.link_loss!r}")
+        _check(isinstance(self.los, bool), "radio.los", f"must be true or false, got {self.los!r}")
 
 
 @dataclass(frozen=True)
@@ -340,9 +345,9 @@ def _parse(raw: dict[str, Any], path: Path) -> Scenario:
                       cov_scale=_num(n.get("cov_scale", 1.0), "noise.cov_scale"),
                       actuation_cov=_matrix(n.get("actuation_cov", [[0.0, 0.0], [0.0, 0.0]]),
                                             "noise.actuation_cov"))
-    r = _keys(top["radio"], "radio", {"range_m"}, {"link_loss"})
+    r = _keys(top["radio"], "radio", {"range_m"}, {"link_loss", "los"})
     radio = RadioSpec(range_m=_num(r["range_m"], "radio.range_m"),
-                      link_loss=_num(r.get("link_loss", 0.0), "radio.link_loss"))
+                      link_loss=_num(r.get("link_loss", 0.0), "radio.link_loss"), los=r.get("los", False))
     control = top.get("control", {})
     if not isinstance(control, dict):
         raise ScenarioError("control", "must be a table")
@@ -448,18 +453,24 @@ def _components(n: int, edges: list[tuple[int, int]]) -> int:
 
 
 def check_initial_connectivity(scenario: Scenario) -> None:
-    """Raise ScenarioError unless G(0) (true distance <= R_c) and every induced G(0)[V_m] are connected."""
+    """Raise ScenarioError unless G(0) (true distance <= R_c; with ``radio.los`` also a clear line of sight past
+    the obstacle discs) and every induced G(0)[V_m] are connected."""
     x, g = initial_positions(scenario), group_of(scenario)
-    r = scenario.radio.range_m
-    hint = "increase radio.range_m or reduce init.spacing_m"
-    count = _components(len(x), links(x, r))
+    r, los = scenario.radio.range_m, scenario.radio.los
+    obstacles = scenario.world.obstacle_array if los else None
+    rad = scenario.world.obstacle_radius_m
+    field = "radio.los" if los else "radio.range_m"
+    what = f"at range {r} m with line of sight past the obstacles (radio.los = true)" if los else f"at range {r} m"
+    hint = ("move world.obstacles off the lines between robots, reduce world.obstacle_radius_m, increase "
+            "radio.range_m or set radio.los = false") if los else "increase radio.range_m or reduce init.spacing_m"
+    count = _components(len(x), links(x, r, obstacles=obstacles, obstacle_radius_m=rad))
     if count > 1:
-        raise ScenarioError("radio.range_m", f"the initial graph is not connected: {count} components at "
-                            f"range {r} m; {hint}", scenario._source)
+        raise ScenarioError(field, f"the initial graph is not connected: {count} components {what}; {hint}",
+                            scenario._source)
     for m, spec in enumerate(scenario.groups):
         members = np.flatnonzero(g == m)
-        count = _components(len(members), links(x[members], r))
+        count = _components(len(members), links(x[members], r, obstacles=obstacles, obstacle_radius_m=rad))
         if count > 1:
-            raise ScenarioError("radio.range_m", "the initial graph is not connected: subgroup "
-                                f"{spec.name!r} splits into {count} components at range {r} m; {hint}",
+            raise ScenarioError(field, "the initial graph is not connected: subgroup "
+                                f"{spec.name!r} splits into {count} components {what}; {hint}",
                                 scenario._source)

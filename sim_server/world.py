@@ -103,10 +103,12 @@ class World:
         return self._obs
 
     def radio_links(self) -> list[tuple[int, int]]:
-        """Radio links at step k from true positions (loss drawn once per step), sorted (i, j), i < j."""
+        """Radio links at step k from true positions (line of sight past the obstacles with ``radio.los``, loss
+        drawn once per step), sorted (i, j), i < j."""
         if self._links is None:
-            radio = self.scenario.radio
-            self._links = links(self._x, radio.range_m, self._streams.radio, radio.link_loss)
+            radio, world = self.scenario.radio, self.scenario.world
+            self._links = links(self._x, radio.range_m, self._streams.radio, radio.link_loss,
+                                world.obstacle_array if radio.los else None, world.obstacle_radius_m)
         return list(self._links)
 
     def freeze(self, rid: int) -> None:

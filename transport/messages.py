@@ -242,8 +242,8 @@ class Beacon(Message):
 
 @dataclass(frozen=True)
 class NodeRecord:
-    """One Dec-LCT record: ``node``'s neighbours and the edge weights to them (same length, finite), and the
-    subgroup ``node`` belongs to."""
+    """One Dec-LCT record: ``node``'s neighbours and the edge weights to them (same length; finite, or +inf for
+    an edge the tree may not use: its line of sight is blocked), and the subgroup ``node`` belongs to."""
 
     node: int
     nbrs: Sequence[int]
@@ -254,10 +254,11 @@ class NodeRecord:
         set_field(self, "node", check_int(self.node, "node"))
         set_field(self, "nbrs", check_ids(self.nbrs, "nbrs"))
         raw = check_seq(self.weights, "weights", MAX_ROBOTS)
-        if all(type(w) is float for w in raw) and all(map(math.isfinite, cast("Sequence[float]", raw))):
-            weights = tuple(cast("Sequence[float]", raw))  # fast path: finite Python floats
+        if all(type(w) is float for w in raw) and all(_weight_ok(w) for w in cast("Sequence[float]", raw)):
+            weights = tuple(cast("Sequence[float]", raw))  # fast path: Python floats, finite or +inf
         else:
-            weights = tuple(check_float(w, f"weights[{i}]") for i, w in enumerate(raw))
+            weights = tuple(math.inf if _is_pos_inf(w) else check_float(w, f"weights[{i}]")
+                            for i, w in enumerate(raw))
         if len(weights) != len(self.nbrs):
             raise InvalidMessage("bad_shape", f"{len(self.nbrs)} nbrs but {len(weights)} weights")
         set_field(self, "weights", weights)
@@ -333,6 +334,15 @@ class TreeMsg(Message):
         return cls(**{**wire, "records": records})
 
 
+def _weight_ok(w: float) -> bool:
+    """A record weight: finite, or +inf (an ineligible edge); not nan, not -inf."""
+    return -math.inf < w <= math.inf
+
+
+def _is_pos_inf(w: object) -> bool:
+    return isinstance(w, float | np.floating) and not isinstance(w, bool) and float(w) == math.inf
+
+
 _TREE_FIELDS: Final = frozenset(f.name for f in fields(TreeMsg))
 _RECORD_FIELDS: Final = frozenset(("node", "nbrs", "weights", "group"))
 
@@ -345,7 +355,7 @@ def _fast_record(r: object) -> NodeRecord | None:
     nbrs = fast_ids(r["nbrs"])
     if nbrs is None or not fast_uint(node) or not fast_uint(group) or type(weights) is not list \
             or len(weights) != len(nbrs) or (weights and set(map(type, weights)) != {float}) \
-            or not all(map(math.isfinite, weights)):
+            or not all(map(_weight_ok, weights)):
         return None
     return NodeRecord.unchecked(node, nbrs, tuple(weights), group)
 

@@ -3,7 +3,8 @@
 This is the reference the decentralised agents are graded against (``central-lct``) and the home of the
 baselines of ALGORITHMS.md 8.4 (``mccst``, ``fixed-lct``, ``fixed-graph``, ``nominal``). Pure: it takes
 estimates and radio links, returns commands and diagnostics. Its graph follows ``ControlConfig.graph``
-(docs/algorithms.md, "The communication graph").
+(docs/algorithms.md, "The communication graph"); edges blocked from sight are in the graph (safety rows) but
+not eligible for the tree ("Line of sight").
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class CentralPlanner:
         if self.spec.tree != "lct" and self.tree is not None:
             return self.tree, "ok", False
         if self.spec.tree == "fixed-graph":
-            self.tree = tuple(edges)
+            self.tree = tuple(problem.tree_eligible(self.cfg, x_hat, edges))
             return self.tree, "ok", False
         weights = problem.edge_weights(self.cfg, self.spec, edges, x_hat, cov, u_nom)
         chosen, status, fell_back = component_trees(list(live), weights, self.groups, self.tree)

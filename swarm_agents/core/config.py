@@ -66,6 +66,11 @@ class ControlConfig:
     # "measured": measured distance <= r_comm_m only (the paper's section II); central methods only: a dec-lct
     # robot cannot keep an edge with a robot whose messages never reach it (MethodSpec.for_method refuses it).
     graph: GraphReading = "measured-and-heard"
+    # Line of sight (docs/algorithms.md, "Line of sight"), in m: a pair whose MEASURED segment passes closer than
+    # this to an obstacle centre (strictly: distance < los_radius_m; tangent is not blocked) is not eligible for
+    # the tree (its edge weight is +inf); its safety rows stay. 0 (default): no line-of-sight rule. The scenario
+    # sets it to world.obstacle_radius_m when radio.los = true (swarm_agents/runtime/setup.py).
+    los_radius_m: float = 0.0
     mccst_uncertain_safety: bool = False
     slack_weight: float = 1e4
     estimator: Estimator = "raw"
@@ -105,7 +110,7 @@ class ControlConfig:
         for name in ("gamma_s", "gamma_o", "gamma_c", "r_safe_m", "r_obs_m", "r_comm_m", "alpha_mps",
                      "gain", "dt_s", "obstacle_filter_m", "slack_weight", "admm_rho"):
             _pos(name, float(getattr(self, name)))
-        for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel"):
+        for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel", "los_radius_m"):
             _pos(name, float(getattr(self, name)), zero_ok=True)
         if self.rows not in ("certified", "faithful", "deterministic"):
             raise ConfigError(f"rows: must be certified, faithful or deterministic, got {self.rows!r}")

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-from .tree import Edge, TreeResult, TreeStatus, canonical, choose_tree, lct
+from .tree import Edge, TreeResult, TreeStatus, canonical, choose_tree, eligible, lct
 
 
 @dataclass(frozen=True)
@@ -219,17 +219,19 @@ def _lct_of(view: tuple[NodeRecord, ...]) -> TreeResult:
 
 @functools.lru_cache(maxsize=64)
 def _component_of(view: tuple[NodeRecord, ...], rid: int) -> tuple[NodeRecord, ...]:
-    """The records of the robots ``rid`` reaches over edges of ``view`` (an edge: both list each other), in
-    id order. A record heard one way only (its robot lists a neighbour that does not list it back) is in the
-    view but not in the component."""
+    """The records of the robots ``rid`` reaches over edges of ``view`` (an edge: both list each other) that the
+    tree may use (weight < +inf: not blocked from sight, docs/algorithms.md "Line of sight"), in id order. A
+    record heard one way only (its robot lists a neighbour that does not list it back) is in the view but not in
+    the component; so is a robot reached only over ineligible edges (the flooding still crosses them: the two
+    robots hear each other), exactly as ``tree.component_trees`` splits the graph centrally."""
     records = {r.node: r for r in view}
     seen = {rid}
     stack = [rid]
     while stack:
         rec = records[stack.pop()]
-        for nb in rec.nbrs:
+        for nb, w in zip(rec.nbrs, rec.weights, strict=True):
             other = records.get(nb)
-            if nb not in seen and other is not None and rec.node in other.nbrs:
+            if nb not in seen and other is not None and rec.node in other.nbrs and eligible(w):
                 seen.add(nb)
                 stack.append(nb)
     return tuple(records[n] for n in sorted(seen))

@@ -8,7 +8,10 @@ Conventions of this implementation (docs/algorithms.md, "The communication graph
 is the set of pairs measured within range (d_hat <= R_c) and, with ``graph = "measured-and-heard"`` (the
 default, and always for dec-lct), linked by the radio: robots can only couple with robots they hear. With
 ``graph = "measured"`` (central methods) the radio plays no part. Safety pairs are the graph's edges (8.2 "all
-pairs with d_hat <= R_c"). Fallback tree edges farther than R_c keep their connectivity rows only (9a).
+pairs with d_hat <= R_c"). With a line-of-sight radius (``los_radius_m``, docs/algorithms.md "Line of sight")
+an edge whose measured segment is blocked by an obstacle disc keeps its safety rows but is not eligible for
+the tree: its weight is ``INELIGIBLE`` (+inf), which :mod:`tree` never picks. Fallback tree edges farther than
+R_c keep their connectivity rows only (9a).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ F = NDArray[np.float64]
 I = NDArray[np.int64]
 
 SAFETY, CONNECTIVITY = 0, 1
+INELIGIBLE = float("inf")
+"""The edge weight of a pair the tree may not use (its measured line of sight is blocked)."""
 
 
 def nominal_control(x_hat: F, target: F, cfg: ControlConfig) -> F:
@@ -45,6 +50,20 @@ def candidate_edges(x_hat: F, r_comm: float, links: Iterable[Edge] | None) -> li
         return []
     keep = graph.pair_distance(x_hat[pairs[:, 0]], x_hat[pairs[:, 1]]) <= r_comm
     return [(int(a), int(b)) for a, b in pairs[keep]]
+
+
+def los_blocked(cfg: ControlConfig, x_hat: F, edges: Sequence[Edge]) -> NDArray[np.bool_]:
+    """(len(edges),) True where an edge's measured segment is blocked by an obstacle disc of radius
+    ``cfg.los_radius_m`` (all False without a line-of-sight radius or obstacles)."""
+    if cfg.los_radius_m <= 0.0 or not cfg.obstacles:
+        return np.zeros(len(edges), dtype=bool)
+    return graph.blocked_edges(x_hat, edges, cfg.obstacles, cfg.los_radius_m)
+
+
+def tree_eligible(cfg: ControlConfig, x_hat: F, edges: Sequence[Edge]) -> list[Edge]:
+    """The edges the tree may use: those whose measured line of sight is clear (all of them without LOS)."""
+    blocked = los_blocked(cfg, x_hat, edges)
+    return [e for e, b in zip(edges, blocked.tolist(), strict=True) if not b]
 
 
 def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
@@ -87,13 +106,15 @@ def obstacle_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F,
 
 def edge_weights(cfg: ControlConfig, spec: MethodSpec, edges: Sequence[Edge], x_hat: F, cov: F,
                  u_nom: F) -> dict[Edge, float]:
-    """w_ij of 4.2 for every edge (i < j), from the method's unnormalised connectivity rows."""
+    """w_ij of 4.2 for every edge (i < j), from the method's unnormalised connectivity rows; ``INELIGIBLE``
+    (+inf) where the measured line of sight is blocked (:func:`los_blocked`)."""
     if not edges:
         return {}
     e = np.asarray(edges, dtype=np.int64)
     i, j = e[:, 0], e[:, 1]
     ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
     w = barrier.edge_weight(ai, aj, b, u_nom[i], u_nom[j])
+    w = np.where(los_blocked(cfg, x_hat, edges), INELIGIBLE, w)
     return {(int(a), int(c)): float(x) for a, c, x in zip(i, j, w, strict=True)}
 
 

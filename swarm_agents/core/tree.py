@@ -3,11 +3,14 @@
 Lexicographic Kruskal on the key (1[g(i) != g(j)], w_ij, i, j): intra-subgroup edges first, then the
 lightest edges joining subgroups. The keys are distinct, so the tree is unique; every distributed
 protocol in :mod:`dmst` ends with exactly this tree. Also: detection of a disconnected graph or
-subgroup and the keep-previous-tree fallback. Kept out: how the weights are computed (:mod:`problem`).
+subgroup and the keep-previous-tree fallback. An edge of weight +inf (or nan) is not eligible: the tree
+functions ignore it as if it were absent (``problem.INELIGIBLE``: a blocked line of sight). Kept out: how the
+weights are computed (:mod:`problem`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -18,6 +21,11 @@ TreeStatus = Literal["ok", "graph_disconnected", "subgroup_disconnected"]
 
 def canonical(i: int, j: int) -> Edge:
     return (i, j) if i < j else (j, i)
+
+
+def eligible(w: float) -> bool:
+    """An edge of weight ``w`` may be a tree edge (w < +inf; nan is not)."""
+    return w < math.inf
 
 
 def edge_key(e: Edge, w: float, groups: Sequence[int]) -> tuple[int, float, int, int]:
@@ -57,7 +65,8 @@ class TreeResult:
 
 
 def lct(nodes: Sequence[int], weights: dict[Edge, float], groups: Sequence[int]) -> TreeResult:
-    """Lexicographic Kruskal over ``nodes`` with edge weights {(i, j): w}, i < j (4.3).
+    """Lexicographic Kruskal over ``nodes`` with edge weights {(i, j): w}, i < j (4.3); ineligible edges
+    (w = +inf or nan) are skipped.
 
     Returns the spanning forest and a status: ``graph_disconnected`` when fewer than |V| - 1 edges were
     found, ``subgroup_disconnected`` when the number of intra-group tree edges is below |V| - M (9a).
@@ -65,7 +74,7 @@ def lct(nodes: Sequence[int], weights: dict[Edge, float], groups: Sequence[int])
     node_set = set(nodes)
     uf = _UnionFind(node_set)
     ordered = sorted((edge_key(e, w, groups), e) for e, w in weights.items()
-                     if e[0] in node_set and e[1] in node_set)
+                     if e[0] in node_set and e[1] in node_set and eligible(w))
     chosen: list[Edge] = []
     intra = 0
     for key, e in ordered:
@@ -104,6 +113,7 @@ def component_trees(nodes: Sequence[int], weights: dict[Edge, float], groups: Se
     valid LCT gets its partial forest, as :func:`choose_tree` does (the agents enforce nothing there: they
     cannot tell step 0 from an empty previous tree). Returns (edges, status of the whole graph, fell_back).
     """
+    weights = {e: w for e, w in weights.items() if eligible(w)}
     whole = lct(nodes, weights, groups)
     if whole.status != "graph_disconnected":
         edges, fell_back = choose_tree(whole, previous)

@@ -3,9 +3,9 @@ certified answer").
 
 For every recorded step the central problem is rebuilt from what the robots reported: each command's estimate
 (``est_x``, ``est_y``, ``est_c..`` in its diagnostics), the radio of that step (true positions before the step,
-``pairs_within`` R_c: the sim's own radio model, without link loss), the pairs measured within R_c among those
-links (the safety pairs; every pair measured within R_c with ``graph = "measured"``) and the recorded tree
-edges, with :func:`problem.build_rows`, the row builder the
+``links`` within R_c, line of sight included with ``radio.los``: the sim's own radio model, without link loss), the
+pairs measured within R_c among those links (the safety pairs; every pair measured within R_c with
+``graph = "measured"``) and the recorded tree edges, with :func:`problem.build_rows`, the row builder the
 central planner uses. The applied commands are then evaluated on every pair and obstacle row.
 
 Rows the robots could not both hold (a neighbour that did not hear the other, a tree edge only one end
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_server.radio import pairs_within
+from sim_server.radio import links as radio_links
 from sim_server.recording import RecordedStep, read_recording
 from sim_server.scenario import Scenario
 from sim_server.world import World
@@ -77,11 +77,13 @@ def rebuilt_steps(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: i
     n = truth_before.shape[0]
     for st in rec.steps:
         x, c, have = _estimates(st["diags"], n)
-        ij, _ = pairs_within(truth_before, scenario.radio.range_m)
-        links = [(int(a), int(b)) for a, b in ij if have[a] and have[b]]
+        ij = radio_links(truth_before, scenario.radio.range_m,
+                         obstacles=scenario.world.obstacle_array if scenario.radio.los else None,
+                         obstacle_radius_m=scenario.world.obstacle_radius_m)
+        heard = [(a, b) for a, b in ij if have[a] and have[b]]
         if cfg.graph == "measured":
-            links = [(a, b) for a in range(n) for b in range(a + 1, n) if have[a] and have[b]]
-        safety = problem.candidate_edges(np.nan_to_num(x), cfg.r_comm_m, links)
+            heard = [(a, b) for a in range(n) for b in range(a + 1, n) if have[a] and have[b]]
+        safety = problem.candidate_edges(np.nan_to_num(x), cfg.r_comm_m, heard)
         tree = [(min(a, b), max(a, b)) for a, b in st["edges"] if have[a] and have[b]]
         robots = [r for r in range(n) if have[r]]
         rows = problem.build_rows(cfg, spec, np.nan_to_num(x), c, safety, sorted(set(tree)), robots=robots)

@@ -8,6 +8,7 @@ the vectorised core against these functions and against the literal numeric test
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 from numpy.typing import NDArray
@@ -163,3 +164,37 @@ def dense_slack_qp(u_nom: F, G: F, g: F, alpha: float, weight: float) -> tuple[F
     x, _, flag, _ = daqp.solve(H, f, A, bu, bl, np.zeros(bu.shape[0], dtype=np.int32))
     x = np.asarray(x)
     return x[: 2 * n].reshape(n, 2), x[2 * n:], int(flag)
+
+
+# ------------------------------------------------------------------------------------- line of sight
+def segment_disc_distance2_exact(p: F, q: F, c: F) -> Fraction:
+    """Squared distance from centre c to the segment [p, q], in exact rational arithmetic on the float inputs.
+
+    The closest point is p + t (q - p), t = ((c - p).(q - p)) / |q - p|^2 clamped to [0, 1]; t = 0 for a point."""
+    px, py, qx, qy, cx, cy = (Fraction(float(v)) for v in (p[0], p[1], q[0], q[1], c[0], c[1]))
+    dx, dy = qx - px, qy - py
+    len2 = dx * dx + dy * dy
+    t = Fraction(0) if len2 == 0 else min(Fraction(1), max(Fraction(0), ((cx - px) * dx + (cy - py) * dy) / len2))
+    ex, ey = px + t * dx - cx, py + t * dy - cy
+    return ex * ex + ey * ey
+
+
+def blocked_exact(p: F, q: F, centres: F, radius: float) -> bool:
+    """Some disc's centre is strictly closer than ``radius`` to [p, q] (tangent: not blocked), exactly."""
+    r2 = Fraction(float(radius)) ** 2
+    return any(segment_disc_distance2_exact(p, q, c) < r2 for c in centres)
+
+
+def blocked_sampled(p: F, q: F, centres: F, radius: float, samples: int = 4001) -> bool | None:
+    """Dense sampling along [p, q]: True if a sample lies strictly inside a disc by a margin, False if every
+    point of the segment (a sample is within half a sample spacing of it) is outside by a margin, None when
+    the segment passes too close to a circle for the sampling to tell."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    pts = np.asarray(p, dtype=float) + t * (np.asarray(q, dtype=float) - np.asarray(p, dtype=float))
+    half = 0.5 * float(np.hypot(*(np.asarray(q, dtype=float) - np.asarray(p, dtype=float)))) / (samples - 1)
+    d = min(float(np.min(np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]))) for c in centres) if len(centres) else math.inf
+    if d < radius - 1e-12:
+        return True
+    if d - half > radius + 1e-12:
+        return False
+    return None

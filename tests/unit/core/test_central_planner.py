@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import networkx as nx
@@ -202,7 +203,7 @@ def test_dec_lct_is_not_a_central_method() -> None:
         CentralPlanner(cfg, "dec-lct", groups)
 
 
-# ---------------------------------------------------------------------------------- the graph reading
+# ------------------------------------------------------------------- the graph reading and line of sight
 def bridge_instance() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
     """Two 3 x 2 clusters (spacing 0.25) joined by exactly one measured pair, robots 5 and 6 (0.552 m apart)."""
     a = np.array([(c * 0.25, r * 0.25) for r in range(2) for c in range(3)])
@@ -241,3 +242,48 @@ def test_measured_graph_ignores_placeholder_estimates_of_dead_robots() -> None:
     live = [r for r in range(N) if r != 3]
     assert planner.graph(x, None, live) == [e for e in ref_edges(x, 0.6) if 3 not in e]
 
+
+def los_instance(seed: int) -> tuple[ControlConfig, np.ndarray, np.ndarray, np.ndarray, list[int], set]:
+    """instance(seed) with a small obstacle (line-of-sight radius 0.06 m) at the midpoint of the first vertical
+    edge (between two grid rows, i.e. subgroups) of the reference tree without it, so that line of sight has to
+    change the tree while every subgroup stays connected; the blocked pairs by the exact reference."""
+    cfg0, x, cov, targets, groups = instance(seed)
+    i, j = next(e for e in ref_tree("central-lct", cfg0, x, targets, groups) if e[1] == e[0] + 4)
+    centre = (x[i] + x[j]) / 2.0
+    cfg = ControlConfig(alpha_mps=ALPHA, obstacles=((float(centre[0]), float(centre[1])),), los_radius_m=0.06,
+                        r_obs_m=0.08)
+    blocked = {e for e in ref_edges(x, cfg.r_comm_m) if ref.blocked_exact(x[e[0]], x[e[1]], centre[None, :], 0.06)}
+    assert (i, j) in blocked
+    return cfg, x, cov, targets, groups, blocked
+
+
+def ref_tree_over(method: str, cfg: ControlConfig, x: np.ndarray, targets: np.ndarray, groups: list[int],
+                  edges: list[tuple[int, int]]) -> tuple[tuple[int, int], ...]:
+    """ref_tree over the given edges only."""
+    u_nom = ref_nominal(x, targets, cfg)
+    g = nx.Graph()
+    for i, j in edges:
+        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j), u_nom[i], u_nom[j])
+        g.add_edge(i, j, weight=w + BIG_W * (groups[i] != groups[j]))
+    return tuple(sorted((min(e), max(e)) for e in nx.minimum_spanning_tree(g, algorithm="kruskal").edges()))
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+@pytest.mark.parametrize("method", ["central-lct", "mccst"])
+def test_a_pair_blocked_from_sight_keeps_its_safety_row_but_is_never_a_tree_edge(method: str, seed: int) -> None:
+    cfg, x, cov, targets, groups, blocked = los_instance(seed)
+    measured = ref_edges(x, cfg.r_comm_m)
+    plan = CentralPlanner(cfg, method, groups).plan(x, cov, targets, None)
+    clear = [e for e in measured if e not in blocked]
+    assert plan.tree == ref_tree_over(method, cfg, x, targets, groups, clear)
+    assert not set(plan.tree) & blocked and plan.tree_status == "ok"
+    assert plan.n_pair_rows == len(measured) + (1 if method == "mccst" else 4) * len(plan.tree)
+    unblocked = CentralPlanner(dataclasses.replace(cfg, los_radius_m=0.0), method, groups).plan(x, cov, targets, None)
+    assert set(unblocked.tree) & blocked  # without line of sight the tree would use a blocked pair
+
+
+@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
+def test_fixed_graph_enforces_only_the_initial_edges_in_sight(seed: int) -> None:
+    cfg, x, cov, targets, groups, blocked = los_instance(seed)
+    plan = CentralPlanner(cfg, "fixed-graph", groups).plan(x, cov, targets, None)
+    assert plan.tree == tuple(e for e in ref_edges(x, cfg.r_comm_m) if e not in blocked)

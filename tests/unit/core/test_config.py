@@ -112,16 +112,20 @@ def test_unknown_method_is_rejected_and_named() -> None:
         MethodSpec.for_method("dec-mst", ControlConfig())
 
 
-# ---------------------------------------------------------------------------------- the graph reading
+# ------------------------------------------------------------------- the graph reading and line of sight
 def test_graph_reading_defaults_to_measured_and_heard_and_parses_both_readings() -> None:
-    assert ControlConfig().graph == "measured-and-heard"
+    assert ControlConfig().graph == "measured-and-heard" and ControlConfig().los_radius_m == 0.0
     for reading in ("measured-and-heard", "measured"):
         assert ControlConfig.from_mapping({"graph": reading}).graph == reading
         assert ControlConfig.from_mapping({}, graph=reading).graph == reading
+    assert ControlConfig.from_mapping({"los_radius_m": 0.2}).los_radius_m == 0.2
+    assert ControlConfig.from_mapping({"los_radius_m": 0}).los_radius_m == 0.0
 
 
-@pytest.mark.parametrize(("key", "value"), [("graph", "heard"), ("graph", 1), ("graph", "")])
-def test_bad_graph_reading_is_one_line_naming_the_field(key: str, value: object) -> None:
+@pytest.mark.parametrize(("key", "value"), [("graph", "heard"), ("graph", 1), ("graph", ""), ("los_radius_m", -0.1),
+                                            ("los_radius_m", math.inf), ("los_radius_m", True),
+                                            ("los_radius_m", "0.2")])
+def test_bad_graph_reading_or_los_radius_is_one_line_naming_the_field(key: str, value: object) -> None:
     with pytest.raises(ConfigError, match=f"^{key}:") as err:
         ControlConfig.from_mapping({key: value})
     assert "\n" not in str(err.value)

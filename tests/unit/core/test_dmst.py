@@ -8,6 +8,7 @@ to 48; random delivery orders and delays (hypothesis); drops repaired by retrans
 from __future__ import annotations
 
 import itertools
+import math
 import random
 from collections.abc import Callable
 
@@ -18,7 +19,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from swarm_agents.core.dmst import NodeRecord, TreeProtocol, TreeRound, flood_sync
-from swarm_agents.core.tree import component_trees, lct
+from swarm_agents.core.tree import canonical, component_trees, lct
 
 Instance = tuple[list[NodeRecord], dict[tuple[int, int], float], list[int]]
 
@@ -333,3 +334,60 @@ def test_a_robot_heard_one_way_leaves_the_others_their_component_tree(seed: int)
 
 def canonical_edge(i: int, j: int) -> tuple[int, int]:
     return (min(i, j), max(i, j))
+
+
+def _block(recs: list[NodeRecord], w: dict[tuple[int, int], float], seed: int,
+           share: float) -> tuple[list[NodeRecord], dict[tuple[int, int], float], set[tuple[int, int]]]:
+    """The same records with a random share of the edges ineligible (weight +inf: a blocked line of sight);
+    share 1.0: every edge between the lower and the upper half of the ids (a wall across a connected graph)."""
+    rng = random.Random(seed)
+    half = len(recs) // 2
+    if share == 1.0:
+        blocked = {e for e in w if (e[0] < half) != (e[1] < half)}
+    else:
+        blocked = {e for e in sorted(w) if rng.random() < share} or {rng.choice(sorted(w))}
+    out = [NodeRecord(r.node, r.group, r.nbrs, tuple(math.inf if canonical(r.node, j) in blocked else v
+                                                       for j, v in zip(r.nbrs, r.weights, strict=True)))
+           for r in recs]
+    return out, {e: v for e, v in w.items() if e not in blocked}, blocked
+
+
+BIG_W = 1e3  # > sum |w| of these instances: every inter-group edge after every intra-group edge
+
+
+@pytest.mark.parametrize("n", [8, 20, 48])
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("share", [0.1, 0.3, 1.0])
+def test_blocked_edges_carry_records_but_never_enter_the_tree(n: int, seed: int, share: float) -> None:
+    """Records flood over every mutual edge, but a robot's component and tree use eligible edges only: every
+    robot holds the minimum spanning tree of the eligible graph (networkx, with the subgroup penalty), or
+    reports the split, and its component is its networkx component of the eligible graph."""
+    recs, w, groups = geometric(n, seed)
+    recs, eligible, blocked = _block(recs, w, seed, share)
+    assert blocked
+    if share == 1.0:  # the wall splits a graph that the records still span
+        assert nx.is_connected(graph(w, n)) and not nx.is_connected(graph(eligible, n))
+    g = graph(eligible, n)
+    protos = flood_sync(recs, range(n), budget=4 * n)
+    ref = lct(range(n), {**eligible, **dict.fromkeys(blocked, math.inf)}, groups)
+    assert ref == lct(range(n), eligible, groups)
+    for p in protos.values():
+        assert not set(p.full_tree()) & blocked
+        assert p.component == frozenset(nx.node_connected_component(g, p.rid))
+    if ref.status == "ok":
+        h = nx.Graph()
+        h.add_nodes_from(range(n))
+        h.add_weighted_edges_from((i, j, v + BIG_W * (groups[i] != groups[j])) for (i, j), v in eligible.items())
+        mst = tuple(sorted(canonical(a, b) for a, b in nx.minimum_spanning_tree(h, algorithm="kruskal").edges()))
+        assert ref.edges == mst
+        assert all(p.full_tree() == ref.edges and p.tree_status() == "ok" for p in protos.values())
+    else:
+        assert all(p.tree_status() != "ok" for p in protos.values())
+    # the central form agrees: component trees over the weights with +inf equal those over the eligible edges
+    full = {**eligible, **dict.fromkeys(blocked, math.inf)}
+    assert component_trees(list(range(n)), full, groups, None) == component_trees(list(range(n)), eligible, groups,
+                                                                                  None)
+    for p in protos.values():
+        if p.component_ok:
+            central, _, _ = component_trees(list(range(n)), eligible, groups, None)
+            assert set(p.adopted) <= set(central)

@@ -45,10 +45,11 @@ def test_graph_reading_from_the_command_line(tmp_path: Path, capsys: pytest.Capt
     assert main(["run", "--transport", "memory", "--method", "central-lct", "--robots", "8", "--steps", "2",
                  "--control", "graph=measured", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["graph"] == "measured"
+    assert summary["graph"] == "measured" and summary["radio_los"] is False
     capsys.readouterr()
     for argv, field in ((["--method", "dec-lct", "--control", "graph=measured"], "graph"),
-                        (["--method", "central-lct", "--control", "graph=heard"], "graph")):
+                        (["--method", "central-lct", "--control", "graph=heard"], "graph"),
+                        (["--method", "central-lct", "--control", "los_radius_m=-1"], "los_radius_m")):
         dec = tmp_path / "bad"
         assert main(["run", "--transport", "memory", "--steps", "2", *argv, "--out", str(dec), "--quiet"]) == 2
         err = capsys.readouterr().err

@@ -571,6 +571,7 @@ _NAN, _INF = float("nan"), float("inf")
     *[(_TREE_BASE, path, v) for path, v in [
         (("records", 0, "nbrs"), [1, 1]), (("records", 0, "nbrs"), [-1, 4]), (("records", 0, "nbrs"), [1.0, 4]),
         (("records", 0, "nbrs"), [True, 4]), (("records", 0, "weights"), [_NAN, 0.25]),
+        (("records", 0, "weights"), [_INF, 0.25]), (("records", 0, "weights"), [-_INF, 0.25]),
         (("records", 0, "weights"), [1, 0.25]), (("records", 0, "weights"), [0.5]), (("records", 0, "node"), 4),
         (("records", 0, "group"), -1), (("records", 0, "extra"), 1), (("records", 1), [4, [3], [0.25], 1]),
         (("have",), [3, 3]), (("have",), [3.0]), (("complete",), 1), (("adopted",), [[1, 1]]),
@@ -605,3 +606,14 @@ def test_unpack_then_decode_wire_is_decode() -> None:
     with pytest.raises(DecodeError) as exc:
         codec.unpack(msgpack.packb([1, 2]))
     assert exc.value.reason == "not_a_map"
+
+
+def test_a_record_weight_of_plus_infinity_is_an_ineligible_edge_and_survives_the_wire() -> None:
+    """+inf marks an edge the tree may not use (a blocked line of sight, docs/algorithms.md); -inf and nan stay
+    invalid, on the fast path and the full checks alike."""
+    msg = TreeMsg(3, 7, 2, [NodeRecord(3, [1, 4], [_INF, 0.25], 0)], [], False, [3])
+    back = decode(encode(msg), TreeMsg, key_rid=3)
+    assert back == msg and back.records[0].weights == (_INF, 0.25)
+    for bad in (-_INF, _NAN):
+        with pytest.raises(InvalidMessage):
+            NodeRecord(3, [1, 4], [bad, 0.25], 0)
