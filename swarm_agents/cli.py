@@ -222,11 +222,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--snapshot-steps", default=None, metavar="K,K,...",
                      help="also render each run's Fig. 2 snapshot at these steps (from its recording.mcap), "
                      "e.g. 0,100,249")
-    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, wire, runtime, safety, reliability")
-    bench.add_argument("what", choices=("core", "admm", "tree", "wire", "runtime", "safety", "reliability"),
-                       help="which benchmark")
+    bench = sub.add_parser("bench", help="benchmarks: core, admm, tree, wire, runtime, safety, reliability, graph")
+    bench.add_argument("what", choices=("core", "admm", "tree", "wire", "runtime", "safety", "reliability", "graph"),
+                       help="which benchmark (graph: the communication graph at step 0 under each reading)")
     bench.add_argument("--seeds", type=int, default=None,
-                       help="safety, reliability: seeds per configuration (default 10, 3)")
+                       help="safety, reliability, graph: seeds per configuration (default 10, 3, 1)")
     bench.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     bench.add_argument("--workers", "--jobs", dest="workers", type=int, default=1, metavar="W",
                        help="safety, reliability: runs in W parallel processes (safety reuses complete run "
@@ -241,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
     bench.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
     bench.add_argument("--scenario", default=None,
-                       help="reliability: scenario name or TOML path (default paper48; paper48-kf is the "
+                       help="reliability, graph: scenario name or TOML path (default paper48; paper48-kf is the "
                        "collision-free one); admm --online: comma list (default paper48,paper48-kf)")
     bench.add_argument("--out", type=Path, default=None,
                        help="reliability, admm --online: where the run directories go (default "
@@ -533,6 +533,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return rel.run_checked(args.seeds or 3, args.steps or 250, args.plans,
                                args.out or Path("runs/bench-reliability"), args.scenario or "paper48", args.robots,
                                args.workers)
+    elif args.what == "graph":
+        from swarm_agents.runtime.bench_graph import bench_graph
+
+        if args.seeds is not None and args.seeds < 1:
+            print(f"swarm bench: error: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
+            return 2
+        try:
+            print(bench_graph(args.scenario or "paper48", args.seeds or 1))
+        except _user_errors() as exc:
+            print(f"swarm bench: error: {exc}", file=sys.stderr)
+            return 2
     elif args.what == "runtime":
         from swarm_agents.runtime.bench_runtime import bench_runtime
 
