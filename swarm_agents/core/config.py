@@ -19,6 +19,8 @@ Estimator = Literal["raw", "kalman"]
 AdmmVariant = Literal["one-exchange", "two-exchange"]
 LocalSolver = Literal["daqp", "osqp"]
 UncertifiedAnswer = Literal["iterate", "least-violating"]
+GraphReading = Literal["measured-and-heard", "measured"]
+GRAPH_READINGS = ("measured-and-heard", "measured")
 
 METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
 
@@ -59,6 +61,16 @@ class ControlConfig:
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()
+    # The communication graph (docs/algorithms.md, "The communication graph"). "measured-and-heard" (default): a
+    # pair is an edge when its measured distance is <= r_comm_m AND the robots hear each other (the radio).
+    # "measured": measured distance <= r_comm_m only (the paper's section II); central methods only: a dec-lct
+    # robot cannot keep an edge with a robot whose messages never reach it (MethodSpec.for_method refuses it).
+    graph: GraphReading = "measured-and-heard"
+    # Line of sight (docs/algorithms.md, "Line of sight"), in m: a pair whose MEASURED segment passes closer than
+    # this to an obstacle centre (strictly: distance < los_radius_m; tangent is not blocked) is not eligible for
+    # the tree (its edge weight is +inf); its safety rows stay. 0 (default): no line-of-sight rule. The scenario
+    # sets it to world.obstacle_radius_m when radio.los = true (swarm_agents/runtime/setup.py).
+    los_radius_m: float = 0.0
     mccst_uncertain_safety: bool = False
     slack_weight: float = 1e4
     estimator: Estimator = "raw"
@@ -102,10 +114,12 @@ class ControlConfig:
         for name in ("gamma_s", "gamma_o", "gamma_c", "r_safe_m", "r_obs_m", "r_comm_m", "alpha_mps",
                      "gain", "dt_s", "obstacle_filter_m", "slack_weight", "admm_rho"):
             _pos(name, float(getattr(self, name)))
-        for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel"):
+        for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel", "los_radius_m"):
             _pos(name, float(getattr(self, name)), zero_ok=True)
         if self.rows not in ("certified", "faithful", "deterministic"):
             raise ConfigError(f"rows: must be certified, faithful or deterministic, got {self.rows!r}")
+        if self.graph not in GRAPH_READINGS:
+            raise ConfigError(f"graph: must be measured-and-heard or measured, got {self.graph!r}")
         if self.estimator not in ("raw", "kalman"):
             raise ConfigError(f"estimator: must be raw or kalman, got {self.estimator!r}")
         if self.admm_variant not in ("one-exchange", "two-exchange"):
@@ -195,6 +209,10 @@ class MethodSpec:
     def for_method(cls, method: str, cfg: ControlConfig) -> MethodSpec:
         if method not in METHODS:
             raise ConfigError(f"method: must be one of {', '.join(METHODS)}, got {method!r}")
+        if method == "dec-lct" and cfg.graph == "measured":
+            raise ConfigError("graph: \"measured\" is for the central methods; a dec-lct robot keeps edges only with "
+                              "robots whose messages reach it, so use graph = \"measured-and-heard\" (the default) "
+                              "with dec-lct (docs/algorithms.md, \"The communication graph\")")
         fam = cfg.rows
         if method == "nominal":
             return cls(method, constrained=False)

@@ -110,3 +110,32 @@ def test_gamma_s_dt_above_one_is_rejected() -> None:
 def test_unknown_method_is_rejected_and_named() -> None:
     with pytest.raises(ConfigError, match="method"):
         MethodSpec.for_method("dec-mst", ControlConfig())
+
+
+# ------------------------------------------------------------------- the graph reading and line of sight
+def test_graph_reading_defaults_to_measured_and_heard_and_parses_both_readings() -> None:
+    assert ControlConfig().graph == "measured-and-heard" and ControlConfig().los_radius_m == 0.0
+    for reading in ("measured-and-heard", "measured"):
+        assert ControlConfig.from_mapping({"graph": reading}).graph == reading
+        assert ControlConfig.from_mapping({}, graph=reading).graph == reading
+    assert ControlConfig.from_mapping({"los_radius_m": 0.2}).los_radius_m == 0.2
+    assert ControlConfig.from_mapping({"los_radius_m": 0}).los_radius_m == 0.0
+
+
+@pytest.mark.parametrize(("key", "value"), [("graph", "heard"), ("graph", 1), ("graph", ""), ("los_radius_m", -0.1),
+                                            ("los_radius_m", math.inf), ("los_radius_m", True),
+                                            ("los_radius_m", "0.2")])
+def test_bad_graph_reading_or_los_radius_is_one_line_naming_the_field(key: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=f"^{key}:") as err:
+        ControlConfig.from_mapping({key: value})
+    assert "\n" not in str(err.value)
+
+
+def test_dec_lct_refuses_the_measured_reading_in_one_line() -> None:
+    cfg = ControlConfig(graph="measured")
+    with pytest.raises(ConfigError, match=r'^graph: "measured" is for the central methods') as err:
+        MethodSpec.for_method("dec-lct", cfg)
+    assert "\n" not in str(err.value) and "measured-and-heard" in str(err.value)
+    for method in ("central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
+        MethodSpec.for_method(method, cfg)
+    MethodSpec.for_method("dec-lct", ControlConfig())
