@@ -285,12 +285,15 @@ class AdmmAgent:
             raise ValueError(f"stop_streak: must be >= 1 or None, got {streak}")
         self._stop_streak = streak
 
-    def rebase(self, problem: LocalProblem, values: Mapping[int, F] | None = None) -> None:
+    def rebase(self, problem: LocalProblem, values: Mapping[int, F] | None = None,
+               finals: Mapping[int, AdmmPacket] | None = None) -> None:
         """Go on with ``problem``, this step's rows after a change (the tree agreement ended after C-ADMM
         started, docs/algorithms.md "Tree and C-ADMM in the same rounds"), keeping everything per partner
         that still applies: values, duals, what was received, and the ledger's split of every row that is
         unchanged (:meth:`SplitLedger.rebased`). A new partner starts as at a cold start, its copy at
-        ``values[p]`` (default 0); a half-split partner stays half-split. The local stopping count restarts."""
+        ``values[p]`` (default 0); a half-split partner stays half-split. The local stopping count restarts.
+        ``finals``: final packets that arrived earlier from robots that are partners only now (they were
+        ignored then; a partner that has stopped sends nothing more)."""
         if self._iter == 0 or self._result is not None or self._stopping:
             raise AdmmProtocolError("rebase() before start() or after the agent stopped")
         if problem.rid != self.rid:
@@ -327,6 +330,10 @@ class AdmmAgent:
         if self._ledger is not None:
             self._ledger = self._ledger.rebased(problem)
         self._count = self._streak = 0
+        late = {p: f for p, f in (finals or {}).items()
+                if p in self._slot and p not in self._done and f.done and f.round <= self._round}
+        if late:
+            self._ingest(late, self._round)
 
     def start(self) -> AdmmPacket | None:
         """Run the first local solve and return the first packet (round 1).

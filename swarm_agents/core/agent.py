@@ -232,6 +232,7 @@ class _StepState:
     tree_left: set[int] = field(default_factory=set)  # senders whose C-ADMM packet carried no tree message
     rows_base: _RowsBase | None = None
     rebased: int = 0
+    finals: dict[int, AdmmPacket] = field(default_factory=dict)  # C-ADMM final packets received, by sender
     timeouts: int = 0
     closed: set[tuple[RoundPhase, int]] = field(default_factory=set)
     shell_closes: int = 0
@@ -345,6 +346,8 @@ class AgentCore:
             self._admm_buf[pkt.round][pkt.sender] = pkt
             if pkt.tree is None or pkt.done:
                 s.tree_left.add(pkt.sender)  # (overlapped tree) it sends no more tree messages this step
+            if pkt.done:
+                s.finals[pkt.sender] = pkt
 
     # ------------------------------------------------------------------------------------ phases
     def _advance(self) -> list[Effect]:
@@ -660,7 +663,7 @@ class AgentCore:
         if new != s.enforced:
             s.enforced = new
             local = self._local_problem(s, new)
-            agent.rebase(local, values={j: s.rows_base.u[j] for j in local.partners})
+            agent.rebase(local, values={j: s.rows_base.u[j] for j in local.partners}, finals=s.finals)
             s.admm_needed = None
             s.rebased += 1
         agent.set_stop_streak(s.tree.diameter() + 2)

@@ -2,7 +2,8 @@
 rounds the way the runtime's channel does (swarm_agents/runtime/channel.py), without any transport.
 
 A beacon round of robot i closes once every radio neighbour of i has published its beacon (delivered or lost);
-a tree or C-ADMM round once every sender i still waits for had that round's message lost. When nothing is in
+a tree or C-ADMM round once every sender i still waits for had that round's message lost (or, in C-ADMM, its
+final packet to i: it sends nothing more). When nothing is in
 flight and nothing can be closed, the clock jumps to the earliest deadline and those robots get a Tick.
 """
 
@@ -47,6 +48,7 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
     beacons_out: set[int] = set()
     lost: set[tuple[int, str, int, int]] = set()  # (receiver, kind, sender, round)
     closed: set[tuple[int, str, int]] = set()
+    left: set[tuple[int, int]] = set()  # (receiver, sender): the sender's final C-ADMM packet to it was lost
     now = now_ns
 
     def apply(rid: int, effects: list[core.Effect]) -> None:
@@ -64,6 +66,8 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
                         continue
                     if lose is not None and lose(rid, j, eff):
                         lost.add((j, eff.kind, rid, _round_of(eff)))
+                        if isinstance(eff.body, core.AdmmPacket) and eff.body.done:
+                            left.add((j, rid))  # its final packet: it sends j nothing more (as the channel)
                     else:
                         inbox[j].append(event_of(k, rid, eff))
 
@@ -91,7 +95,8 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
             if a.phase == "beacon":
                 ready = all(j in beacons_out for j in nbrs[r] if j in cores)
             else:
-                ready = a.missing is not None and all((r, a.phase, j, a.round) in lost for j in a.missing)
+                ready = a.missing is not None and all((r, a.phase, j, a.round) in lost
+                                                      or (a.phase == "admm" and (r, j) in left) for j in a.missing)
             if ready:
                 closers.append((r, a))
         if closers:
