@@ -233,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "directories under runs/bench-safety; default 1)")
     bench.add_argument("--steps", type=int, default=None,
                        help="reliability, admm --online: steps per run (default 250, 60)")
+    bench.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                       help="admm --online: override one [control] value of the dec-lct runs (VALUE is JSON), "
+                       "repeatable; e.g. tree_overlap=false")
     bench.add_argument("--online", action="store_true",
                        help="admm: closed-loop dec-lct per C-ADMM budget K against central-lct (bench_online.py): "
                        "perturbation ratio, rows violated, margins, lambda2, rounds per step")
@@ -510,8 +513,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print("swarm bench: error: --ks must be >= 1 each and --jobs >= 1", file=sys.stderr)
             return 2
         scen = onl.SCENARIOS if args.scenario is None else tuple(args.scenario.split(","))
+        try:
+            control = _control(args.control)
+            if control:  # unknown keys and bad values fail here, before any run
+                from swarm_agents.runtime.run import RunOptions, load
+
+                load(RunOptions(scenario=scen[0], method="dec-lct", control_overrides=control))
+        except _user_errors() as exc:
+            print(f"swarm bench: error: {exc}", file=sys.stderr)
+            return 2
         print(onl.bench_online(ks, scen, seeds=args.seeds or 3, steps=args.steps or 60,
-                               out=args.out or Path("runs/bench-online"), jobs=args.workers))
+                               out=args.out or Path("runs/bench-online"), jobs=args.workers, control=control))
     elif args.what == "admm":
         from swarm_agents.runtime.bench_admm import bench_admm
 

@@ -46,9 +46,10 @@ class Job:
     k: int | None  # None: central-lct
     steps: int
     out: Path
+    control: tuple[tuple[str, Any], ...] = ()  # further overrides of the dec-lct runs (``--control``)
 
     def options(self) -> RunOptions:
-        over: tuple[tuple[str, Any], ...] = () if self.k is None else (("admm_max_iter", self.k),)
+        over: tuple[tuple[str, Any], ...] = () if self.k is None else (("admm_max_iter", self.k), *self.control)
         return RunOptions(scenario=self.scenario, method="central-lct" if self.k is None else "dec-lct",
                           steps=self.steps, seed=self.seed, out=self.out, transport="memory", progress=False,
                           control_overrides=over)
@@ -60,7 +61,8 @@ def _complete(job: Job) -> dict[str, Any] | None:
         mark = json.loads((job.out / "online.json").read_text())
     except (OSError, ValueError):
         return None
-    ok = s.get("steps_completed") == job.steps and s.get("seed") == job.seed and mark.get("k") == job.k
+    ok = s.get("steps_completed") == job.steps and s.get("seed") == job.seed and mark.get("k") == job.k \
+        and mark.get("control", []) == ([] if job.k is None else [list(kv) for kv in job.control])
     if not ok:
         return None
     if mark.get("rowcheck_version") != ROWCHECK_VERSION:  # the run is complete; only its check is older
@@ -73,7 +75,7 @@ def _check(job: Job, wall_s: float) -> dict[str, Any]:
     p = load(opts)
     chk = check_run(job.out, p.scenario, p.cfg, job.seed, opts.method)
     mark = {"k": job.k, "rowcheck": dataclasses.asdict(chk), "rowcheck_version": ROWCHECK_VERSION,
-            "wall_s": wall_s}
+            "wall_s": wall_s, "control": [] if job.k is None else [list(kv) for kv in job.control]}
     (job.out / "online.json").write_text(json.dumps(mark) + "\n")
     return mark
 
@@ -100,8 +102,11 @@ def _bad(s: dict[str, Any]) -> tuple[int, int, int]:
 
 
 def bench_online(ks: Sequence[int] = KS, scenarios: Sequence[str] = SCENARIOS, seeds: int = 3, steps: int = 60,
-                 out: Path = Path("runs/bench-online"), jobs: int = 1, progress: bool = True) -> str:
-    work = [Job(sc, seed, k, steps, out / f"{sc}-s{seed}-{'central' if k is None else f'k{k}'}")
+                 out: Path = Path("runs/bench-online"), jobs: int = 1, progress: bool = True,
+                 control: tuple[tuple[str, Any], ...] = ()) -> str:
+    """``control``: extra ControlConfig overrides of every dec-lct run (e.g. ``tree_overlap = False``); a run
+    directory made with other overrides is run again."""
+    work = [Job(sc, seed, k, steps, out / f"{sc}-s{seed}-{'central' if k is None else f'k{k}'}", control)
             for sc in scenarios for seed in range(seeds) for k in (None, *ks)]
     results: dict[tuple[str, int, int | None], dict[str, Any]] = {}
     todo = []
