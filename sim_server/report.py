@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sim_server.figures import fig2_snapshot, fig3_metrics
+from sim_server.figures import Fig2Panel, fig2_snapshot, fig3_metrics
 from sim_server.recording import Recording, RecordingError, read_recording, recording_path
 from sim_server.rundir import MetricsRow, load_metrics_csv
 
@@ -122,11 +122,14 @@ def _slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_") or "run"
 
 
-def snapshots(run: Path, rec: Recording, steps: Sequence[int], out_dir: Path, label: str) -> list[Path]:
-    """Fig. 2 of ``run`` at each of ``steps`` (all within ``rec``): ``out_dir/fig2_<label>_step<k>.png``."""
+def snapshot_panel(rec: Recording, k: int, title: str | None = None, where: str = "") -> Fig2Panel:
+    """The Fig. 2 panel of step ``k`` of a recording: true positions by subgroup, the enforced edges, the targets
+    and every robot's trajectory over steps 0..k. ``title`` defaults to "<scenario> <method>, step k";
+    ``where`` names the run in titles and errors (default: the recording's path)."""
     meta = rec.meta
     by_step = {s["step"]: s for s in rec.steps}
-    order = sorted(by_step)
+    if k not in by_step:
+        raise ReportError(f"{where or rec.path}: step {k} is missing from the recording (a gap); pick another step")
     n = rec.steps[0]["truth"].shape[0]
     groups = np.asarray(meta.get("groups") or [0] * n, dtype=np.int64)
     if groups.shape != (n,):
@@ -134,15 +137,23 @@ def snapshots(run: Path, rec: Recording, steps: Sequence[int], out_dir: Path, la
     names = [str(x) for x in meta.get("group_names") or []]
     obstacles = np.asarray(meta.get("obstacles") or [], dtype=np.float64).reshape(-1, 2)
     radius = float(meta.get("obstacle_radius_m") or 0.2)
+    step = by_step[k]
+    trails = np.stack([by_step[j]["truth"] for j in sorted(by_step) if j <= k])
+    if title is None:
+        name = meta.get("scenario", where or rec.path.parent.name)
+        title = f"{name} {meta.get('method', '')}, step {k}".replace("  ", " ")
+    return Fig2Panel(step["truth"], groups, names, obstacles, radius, step["edges"], step["targets"], title, trails)
+
+
+def snapshots(run: Path, rec: Recording, steps: Sequence[int], out_dir: Path, label: str) -> list[Path]:
+    """Fig. 2 of ``run`` at each of ``steps`` (all within ``rec``): ``out_dir/fig2_<label>_step<k>.png``."""
     paths = []
     for k in steps:
-        if k not in by_step:
-            raise ReportError(f"{run}: step {k} is missing from the recording (a gap); pick another step")
-        step = by_step[k]
-        trails = np.stack([by_step[j]["truth"] for j in order if j <= k])
-        title = f"{meta.get('scenario', run.name)} {meta.get('method', '')}, step {k}".replace("  ", " ")
-        paths.append(fig2_snapshot(step["truth"], groups, names, obstacles, radius, step["edges"], step["targets"],
-                                   out_dir / f"fig2_{_slug(label)}_step{k:04d}.png", title=title, trails=trails))
+        title = f"{rec.meta.get('scenario', run.name)} {rec.meta.get('method', '')}, step {k}".replace("  ", " ")
+        pan = snapshot_panel(rec, k, title, where=str(run))
+        paths.append(fig2_snapshot(pan.positions, pan.groups, pan.group_names, pan.obstacles, pan.obstacle_radius,
+                                   pan.edges, pan.targets, out_dir / f"fig2_{_slug(label)}_step{k:04d}.png",
+                                   title=pan.title, trails=pan.trails))
     return paths
 
 

@@ -4,6 +4,7 @@ of recorded runs draw the recorded robots where the recording has them."""
 from __future__ import annotations
 
 import json
+import statistics
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +12,11 @@ import pytest
 from matplotlib import image as mpimg
 from matplotlib.colors import to_rgb
 
-from sim_server.figures import DPI, fig2_figure, fig2_snapshot, fig3_metrics
+from sim_server.figures import DPI, fig2_figure, fig2_grid, fig2_snapshot, fig3_bands, fig3_metrics, seed_bands
 from sim_server.metrics import MetricSpec, evaluate
 from sim_server.radio import links
 from sim_server.recording import McapRecorder, read_recording, scenario_meta
-from sim_server.report import TABLE_COLUMNS, ReportError, parse_steps, report
+from sim_server.report import TABLE_COLUMNS, ReportError, parse_steps, report, snapshot_panel
 from sim_server.rundir import RunDirWriter, RunMeta, StepExtras, load_metrics_csv, summarize
 from sim_server.scenario import group_of, load_scenario
 from sim_server.server import StepRecord
@@ -72,6 +73,36 @@ def test_fig3_metrics_writes_a_png(tmp_path: Path) -> None:
     a, b = make_run(tmp_path / "a", "dec-lct", 0), make_run(tmp_path / "b", "mccst", 0)
     rows = {"a": load_metrics_csv(a / "metrics.csv"), "b": load_metrics_csv(b / "metrics.csv")}
     assert is_png(fig3_metrics(rows, tmp_path / "fig3.png"))
+
+
+def test_seed_bands_are_the_mean_and_the_band_over_seeds(tmp_path: Path) -> None:
+    runs = [load_metrics_csv(make_run(tmp_path / f"s{k}", "dec-lct", k, steps=6) / "metrics.csv") for k in range(3)]
+    runs[2] = runs[2][:4]  # a shorter run: the bands are over the steps every run has
+    vals = np.array([[r.safety_margin for r in rows[:4]] for rows in runs])
+    steps, mean, lo, hi = seed_bands(runs, "safety_margin")
+    assert steps.tolist() == [r.step for r in runs[2]]
+    assert np.allclose(mean, vals.mean(axis=0)) and np.array_equal(lo, vals.min(axis=0))
+    assert np.array_equal(hi, vals.max(axis=0)) and not np.array_equal(lo, hi)
+    _, mean_sd, lo_sd, hi_sd = seed_bands(runs, "safety_margin", band="sd")
+    sd = np.array([statistics.stdev(col) for col in vals.T.tolist()])
+    assert np.allclose(mean_sd, mean) and np.allclose(hi_sd - mean, sd) and np.allclose(mean - lo_sd, sd)
+    _, one, lo1, hi1 = seed_bands(runs[:1], "task_distance", band="sd")
+    assert np.array_equal(lo1, one) and np.array_equal(hi1, one)
+    assert is_png(fig3_bands({"three": runs, "one": runs[:1]}, tmp_path / "bands.png", title="t",
+                             colours={"one": "tab:red"}))
+
+
+def test_fig2_grid_draws_one_panel_per_run(tmp_path: Path) -> None:
+    recs = [read_recording(make_run(tmp_path / f"r{k}", "dec-lct", k, steps=3, record=True)) for k in range(3)]
+    panels = [snapshot_panel(rec, 2, f"run {k}") for k, rec in enumerate(recs)]
+    assert [p.title for p in panels] == ["run 0", "run 1", "run 2"]
+    assert np.array_equal(panels[1].positions, recs[1].steps[2]["truth"]) and panels[1].trails is not None
+    assert panels[1].trails.shape == (3, 8, 2) and panels[0].edges == recs[0].steps[2]["edges"]
+    assert is_png(fig2_grid(panels, tmp_path / "grid.png", title="Fig. 2", ncols=2))
+    with pytest.raises(ReportError, match="missing from the recording"):
+        snapshot_panel(recs[0], 7)
+    with pytest.raises(ValueError, match="no panel"):
+        fig2_grid([], tmp_path / "none.png")
 
 
 def test_report_has_one_row_per_run(tmp_path: Path) -> None:
