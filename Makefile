@@ -7,7 +7,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export OMP_NUM_THREADS := 1
 
-.PHONY: demo test lint unit bench reliability clean
+.PHONY: demo test lint unit bench reliability reproduce clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -41,6 +41,12 @@ bench: $(STAMP)
 # dec-lct on paper48 under fault plans, in memory (3 seeds x 7 plans: long, about 4 min per run)
 reliability: $(STAMP)
 	$(BIN)/swarm bench reliability
+
+# the paper's section IV: every method on paper48 and paper48-kf, 5 seeds, in memory, then docs/results/ (figures
+# and the claims table); finished runs under runs/reproduce are reused. Long: see README, "Reproducing the paper".
+REPRO_JOBS ?= 2
+reproduce: $(STAMP)
+	$(BIN)/swarm reproduce --jobs $(REPRO_JOBS)
 
 clean:
 	rm -rf $(VENV) runs .mypy_cache .ruff_cache

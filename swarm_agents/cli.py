@@ -207,6 +207,33 @@ def _add_role_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     faults.add_argument("--clear", action="store_true", help="no faults (the other fault options must be unset)")
 
 
+def _add_reproduce_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from swarm_agents.core.config import METHODS  # plain dataclasses: no numpy before the thread settings
+
+    rep = sub.add_parser(
+        "reproduce", help="the paper's experiment over seeds: Fig. 2, Fig. 3 and a claim-by-claim table",
+        description="Run every method (MCCST with certain and with uncertain safety rows; the graph=measured "
+        "variant of dec-lct and central-lct when this build has that control field) on paper48 and paper48-kf "
+        "for N seeds in memory, then write Fig. 2 (seed 0, one panel per method), Fig. 3 (mean and min-max band "
+        "over seeds) and README.md (the paper's section IV claims against our numbers, mean ± sd over seeds, "
+        "with verdicts computed from them) to --out. Complete run directories under --runs are reused.")
+    rep.add_argument("--seeds", type=int, default=5, help="seeds per method and scenario, 0..N-1 (default 5)")
+    rep.add_argument("--steps", type=int, default=None, help="steps per run (default: the scenario's, 250)")
+    rep.add_argument("--scenarios", default="paper48,paper48-kf",
+                     help="comma list of scenario names or TOML paths (default paper48,paper48-kf)")
+    rep.add_argument("--methods", default=None, metavar="M,M,...",
+                     help="only these methods' runs (default all: " + ",".join(METHODS) + "); claims whose "
+                     "runs are left out say 'not run'")
+    rep.add_argument("--jobs", type=int, default=1, metavar="J", help="runs at a time in worker processes (default 1)")
+    rep.add_argument("--out", type=Path, default=Path("docs/results"),
+                     help="where the figures, README.md and results.json go (default docs/results)")
+    rep.add_argument("--runs", type=Path, default=Path("runs/reproduce"),
+                     help="where the run directories go and are reused from (default runs/reproduce)")
+    rep.add_argument("--snapshot-steps", default=None, metavar="K,K,...",
+                     help="Fig. 2 steps (default: the middle and the last step)")
+    rep.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="swarm", description="Dec-LCT: decentralised global and subgroup "
                                  "connectivity maintenance under localisation uncertainty, as a message-passing "
@@ -259,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="how dec-lct runs (default zenoh: real processes)")
     demo.add_argument("--agents-per-process", type=int, default=12, metavar="P",
                       help="dec-lct robots per agent process over Zenoh (default 12: 4 processes; 1: 48)")
+    _add_reproduce_parser(sub)
     _add_role_parsers(sub)
     from swarm_agents.dashboard import commands as dashboard_commands
 
@@ -277,6 +305,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(args)
         if args.cmd == "demo":
             return _cmd_demo(args)
+        if args.cmd == "reproduce":
+            return _cmd_reproduce(args)
         if args.cmd in ("sim", "agent", "planner", "router", "faults"):
             return _cmd_role(args)
         if args.cmd in ("dashboard", "replay"):
@@ -541,6 +571,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from swarm_agents.runtime.bench_tree import bench_tree
 
         print(bench_tree(quick=args.quick))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from swarm_agents.core.config import METHODS
+    from swarm_agents.runtime import reproduce as rp
+
+    try:
+        opts = rp.Options(scenarios=rp.parse_list(args.scenarios, "--scenarios"),
+                          methods=METHODS if args.methods is None else rp.parse_list(args.methods, "--methods"),
+                          seeds=args.seeds, steps=args.steps, out=args.out, runs=args.runs, jobs=args.jobs,
+                          snapshot_steps=None if args.snapshot_steps is None else rp.parse_steps(args.snapshot_steps),
+                          progress=not args.quiet)
+        readme = rp.reproduce(opts)
+    except rp.ReproduceError as exc:
+        print(f"swarm reproduce: error: {exc}", file=sys.stderr)
+        return 2
+    print(readme.read_text(encoding="utf-8"))
+    print(f"written: {readme}")
     return 0
 
 
