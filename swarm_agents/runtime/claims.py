@@ -234,7 +234,7 @@ def specs(labels: Sequence[str]) -> list[_Spec]:
     out += [
         _Spec("F1", "The fixed initial communication graph deadlocks (Fig. 2e)", "final_task_distance [m] "
               "(mean distance to the task after the last step)", f"holds if {FIXED_GRAPH}'s mean is >= "
-              f"{DEADLOCK_FACTOR:g} x {DEC}'s", (DEC, FIXED_GRAPH),
+              f"{DEADLOCK_FACTOR:g} × {DEC}'s", (DEC, FIXED_GRAPH),
               _compare("final_task_distance", FIXED_GRAPH, DEADLOCK_FACTOR)),
         _Spec("F2", "The fixed initial LCT has worse task performance (Fig. 2d)", "final_task_distance [m]",
               f"holds if {FIXED_LCT}'s mean > {DEC}'s", (DEC, FIXED_LCT),
@@ -271,8 +271,8 @@ CLAIM_COLUMNS = ("key", "paper's claim (§IV)", "metric (summary.json)", "ours",
 
 def claims_table(rows: Sequence[ClaimRow], seeds: int) -> str:
     """Markdown: one line per claim; the "ours" column is named with the seed count."""
-    head = [c if c != "ours" else f"ours (mean ± sd over {seeds} seed{'s' if seeds != 1 else ''})"
-            for c in CLAIM_COLUMNS]
+    ours = f"ours (mean ± sd over {seeds} seeds)" if seeds > 1 else "ours (1 seed)"
+    head = [c if c != "ours" else ours for c in CLAIM_COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         verdict = f"**{r.verdict}**" if r.verdict == HOLDS else r.verdict
