@@ -137,6 +137,11 @@ def fig2_grid(panels: Sequence[Fig2Panel], path: Path | str, title: str = "", nc
     for ax, panel in zip(axes, panels, strict=False):
         draw_fig2(ax, panel, legend=False)
         ax.title.set_fontsize("medium")
+        ax.label_outer()  # axis labels on the outer panels only (the limits are shared)
+    for k, ax in enumerate(axes[:len(panels)]):
+        if k + ncols >= len(panels) and not ax.get_subplotspec().is_last_row():  # nothing below: label x here
+            ax.xaxis.set_tick_params(labelbottom=True)
+            ax.set_xlabel("x [m]")
     for ax in axes[len(panels):]:
         ax.set_axis_off()
     handles, labels = axes[0].get_legend_handles_labels()

@@ -16,7 +16,9 @@ The claims (paper §IV, Figs. 2 and 3), by key:
 - M1, M2: MCCST (the LCT without uncertainty) disconnects (Fig. 2f), with certain and with uncertainty-aware
   safety rows (the paper does not say which; ``mccst_uncertain_safety``);
 - B1, B2: Dec-LCT has the best task performance and the least control perturbation of the paper's baselines
-  (fixed LCT, fixed graph, MCCST), Fig. 3c/d;
+  (fixed LCT, fixed graph, MCCST), Fig. 3c/d; B1c, B2c: the same among the baselines that stayed connected
+  (the paper's sentence ends "while guaranteeing safety and connectivity": a baseline that wins by
+  disconnecting is outside that reading);
 - R1: the decentralised solution performs like the centralised one (Fig. 3c): mean perturbation ratio.
 
 S1, S2, G1, G2 and R1 are repeated for every extra Dec-LCT variant present (e.g. ``graph=measured``),
@@ -215,14 +217,26 @@ def _mccst(label: str) -> Judge:
     return judge
 
 
-def _best(key: str) -> Judge:
+def connected(runs: Runs, label: str) -> bool:
+    """No step with lambda2 = 0, globally or in a subgroup, in any seed of ``label``."""
+    return all(v == 0 for v in _get(runs, label, "disconnected_steps").values)
+
+
+def _best(key: str, only_connected: bool = False) -> Judge:
+    """Dec-LCT's mean of ``key`` <= every baseline's (with ``only_connected``: every baseline that stayed
+    connected in every seed; none such: holds vacuously, and the cell says so)."""
+
     def judge(runs: Runs) -> tuple[str, bool, dict[str, Any]]:
         d = _get(runs, DEC, key)
-        base = {lab: _get(runs, lab, key) for lab in BASELINES}
-        best = min(base, key=lambda lab: base[lab].mean)
+        labels = [lab for lab in BASELINES if not only_connected or connected(runs, lab)]
+        base = {lab: _get(runs, lab, key) for lab in labels}
         ok = all(d.mean <= s.mean for s in base.values())
-        return (f"{DEC} {d.text()}; best baseline {best} {base[best].text()}", ok,
-                {DEC: d.as_json(), **{lab: s.as_json() for lab, s in base.items()}, "best_baseline": best})
+        numbers = {DEC: d.as_json(), **{lab: s.as_json() for lab, s in base.items()}, "baselines": labels}
+        if not base:
+            return f"{DEC} {d.text()}; no baseline stayed connected", ok, {**numbers, "best_baseline": None}
+        best = min(base, key=lambda lab: base[lab].mean)
+        which = f"best connected baseline ({len(base)} of {len(BASELINES)})" if only_connected else "best baseline"
+        return f"{DEC} {d.text()}; {which} {best} {base[best].text()}", ok, {**numbers, "best_baseline": best}
 
     return judge
 
@@ -252,6 +266,13 @@ def specs(labels: Sequence[str]) -> list[_Spec]:
         _Spec("B2", "Dec-LCT has the least control perturbation (Fig. 3c)", "mean_perturbation [(m/s)²] (Fig. 3c "
               "averaged over steps)", f"holds if {DEC}'s mean <= every baseline's", (DEC, *BASELINES),
               _best("mean_perturbation")),
+        _Spec("B1c", "... best task performance while keeping connectivity (§IV: \"while guaranteeing ... "
+              "connectivity\")", "final_task_distance [m]; disconnected_steps", f"holds if {DEC}'s mean <= that of "
+              "every baseline with disconnected_steps = 0 in every seed", (DEC, *BASELINES),
+              _best("final_task_distance", only_connected=True)),
+        _Spec("B2c", "... least control perturbation while keeping connectivity", "mean_perturbation; "
+              "disconnected_steps", f"holds if {DEC}'s mean <= that of every baseline with disconnected_steps = 0 "
+              "in every seed", (DEC, *BASELINES), _best("mean_perturbation", only_connected=True)),
     ]
     out += _dec_rows(DEC, CENTRAL, "")[4:]
     for lab in labels:

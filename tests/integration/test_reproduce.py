@@ -19,7 +19,7 @@ from swarm_agents.core.config import ControlConfig
 
 STEPS = 3
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-PAPER_KEYS = ["S1", "S2", "G1", "G2", "F1", "F2", "M1", "M2", "B1", "B2", "R1"]
+PAPER_KEYS = ["S1", "S2", "G1", "G2", "F1", "F2", "M1", "M2", "B1", "B2", "B1c", "B2c", "R1"]
 BASELINES = ("fixed-lct", "fixed-graph", "mccst (certain safety)", "mccst (uncertain safety)")
 NUMBER = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
@@ -95,10 +95,13 @@ def expected(s: dict[str, list[dict[str, Any]]], dec: str, central: str) -> dict
         hit = sum(1 for x in v(label, "disconnected_steps") if x > 0)
         out[key] = (stat(v(label, "disconnected_steps_global")) + stat(v(label, "disconnected_steps_subgroup"))
                     + [(hit, 0.0), (len(s[label]), 0.0)], hit > len(s[label]) / 2)
-    for key, metric in (("B1", "final_task_distance"), ("B2", "mean_perturbation")):
-        means = {lab: statistics.fmean(v(lab, metric)) for lab in BASELINES}
-        best = min(BASELINES, key=lambda lab: means[lab])
-        out[key] = (stat(v(dec, metric)) + stat(v(best, metric)),
+    kept = [lab for lab in BASELINES if all(x == 0 for x in v(lab, "disconnected_steps"))]
+    for key, metric, labels in (("B1", "final_task_distance", BASELINES), ("B2", "mean_perturbation", BASELINES),
+                                ("B1c", "final_task_distance", kept), ("B2c", "mean_perturbation", kept)):
+        means = {lab: statistics.fmean(v(lab, metric)) for lab in labels}
+        best = [min(labels, key=lambda lab: means[lab])] if labels else []
+        counts = [(len(labels), 0.0), (len(BASELINES), 0.0)] if key.endswith("c") and labels else []
+        out[key] = (stat(v(dec, metric)) + counts + [x for b in best for x in stat(v(b, metric))],
                     all(statistics.fmean(v(dec, metric)) <= m for m in means.values()))
     return out
 

@@ -54,11 +54,12 @@ def test_paper_claims_hold_on_runs_that_show_them() -> None:
                    mccst_uncertain_safety=[{"disconnected_steps": 1, "disconnected_steps_subgroup": 1}, {}, {
                        "disconnected_steps": 2, "disconnected_steps_global": 2}])
     rows = by_key(claims.evaluate(runs))
-    assert list(rows) == ["S1", "S2", "G1", "G2", "F1", "F2", "M1", "M2", "B1", "B2", "R1"]
+    assert list(rows) == ["S1", "S2", "G1", "G2", "F1", "F2", "M1", "M2", "B1", "B2", "B1c", "B2c", "R1"]
     assert all(r.verdict == claims.HOLDS for r in rows.values()), {k: r.ours for k, r in rows.items()}
     assert rows["M2"].numbers["seeds_disconnected"] == 2  # 2 of 3 seeds: more than half
     assert rows["F1"].numbers["times"] == pytest.approx(0.5 / 0.2)
     assert rows["B1"].numbers["best_baseline"] == claims.FIXED_LCT  # ties go to the first baseline
+    assert rows["B1c"].numbers["baselines"] == [claims.FIXED_LCT, claims.FIXED_GRAPH]  # the MCCSTs disconnect
     assert rows["R1"].numbers["ratio"]["values"] == [1.0, 1.0, 1.0]
 
 
@@ -71,11 +72,26 @@ def test_verdicts_follow_the_rules_when_claims_fail() -> None:
     rows = by_key(claims.evaluate(runs))
     for key in ("S1", "S2", "G1", "G2", "F1", "M1", "M2", "B2", "R1"):
         assert rows[key].verdict == claims.FAILS, key
-    assert rows["F2"].verdict == rows["B1"].verdict == claims.HOLDS
+    assert rows["F2"].verdict == rows["B1"].verdict == rows["B1c"].verdict == claims.HOLDS
+    assert rows["B2c"].verdict == claims.FAILS  # 0.1 against the connected baselines' 0.07
+    assert rows["B2c"].numbers["baselines"] == [claims.FIXED_LCT, claims.FIXED_GRAPH, claims.MCCST_UNCERTAIN]
     dec = [s["mean_perturbation"] for s in runs[claims.DEC]]
     assert rows["R1"].numbers["ratio"]["values"] == pytest.approx([d / 0.05 for d in dec])
     assert rows["S1"].numbers["seeds_violating"] == 1 and rows["S2"].numbers["seeds_violating"] == 1
     assert rows["S2"].numbers["min_safety_margin"]["mean"] == pytest.approx(statistics.mean([-0.01, 0.01, 0.01]))
+
+
+def test_a_baseline_that_wins_by_disconnecting_counts_only_in_the_strict_reading() -> None:
+    lost = {"disconnected_steps": 7, "final_task_distance": 0.1, "mean_perturbation": 0.01}
+    runs = runs_of(mccst_certain_safety=[lost] * 3)
+    rows = by_key(claims.evaluate(runs))
+    assert rows["B1"].verdict == rows["B2"].verdict == claims.FAILS
+    assert rows["B1c"].verdict == rows["B2c"].verdict == claims.HOLDS
+    assert "best baseline mccst (certain safety) 0.1 ± 0" in rows["B1"].ours
+    every = runs_of(**{lab: [lost] * 3 for lab in ("fixed_lct", "fixed_graph", "mccst_certain_safety",
+                                                     "mccst_uncertain_safety")})
+    vacuous = by_key(claims.evaluate(every))["B2c"]
+    assert vacuous.verdict == claims.HOLDS and "no baseline stayed connected" in vacuous.ours
 
 
 def test_missing_runs_are_not_run_and_extra_dec_variants_get_rows() -> None:
@@ -83,7 +99,7 @@ def test_missing_runs_are_not_run_and_extra_dec_variants_get_rows() -> None:
     del runs[claims.FIXED_GRAPH]
     runs["dec-lct (graph=measured)"] = [dict(GOOD) for _ in range(3)]
     rows = by_key(claims.evaluate(runs))
-    assert rows["F1"].verdict == rows["B1"].verdict == rows["B2"].verdict == claims.NOT_RUN
+    assert rows["F1"].verdict == rows["B1"].verdict == rows["B2"].verdict == rows["B2c"].verdict == claims.NOT_RUN
     assert rows["F2"].verdict == claims.HOLDS
     extra = [k for k in rows if k.endswith("/graph=measured")]
     assert extra == ["S1/graph=measured", "S2/graph=measured", "G1/graph=measured", "G2/graph=measured",
