@@ -222,6 +222,9 @@ class AdmmAgent:
         self.held = False
         """While True the agent does not stop (budget, streak or a partner's final packet): the runtime holds it
         while the step's rows may still change (:meth:`rebase`; the tree agreement runs in the same rounds)."""
+        self.min_iter = 0
+        """Nor does it stop before this many local solves (the runtime sets it after a :meth:`rebase`, so that the
+        changed rows get iterations of their own)."""
 
     # ----------------------------------------------------------------- public API
     @property
@@ -387,7 +390,7 @@ class AdmmAgent:
             self._give()
             return self._after_iteration(partner_stopped)
         if cur % 2 == 1:  # message A received: owner computes z_i
-            if partner_stopped and not self.held:
+            if partner_stopped and not self.held and self._iter >= self.min_iter:
                 return self._stop("partner")
             self._consensus()
             return self._packet("consensus", self._z_own, {}, {})
@@ -642,7 +645,7 @@ class AdmmAgent:
         self._hist_stop.append(r_local)
 
     def _after_iteration(self, partner_stopped: bool) -> AdmmPacket:
-        if not self.held:
+        if not self.held and self._iter >= self.min_iter:
             if partner_stopped:
                 return self._stop("partner")
             if self._stop_streak is not None and self._streak >= self._stop_streak:

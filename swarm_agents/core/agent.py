@@ -664,6 +664,7 @@ class AgentCore:
             s.enforced = new
             local = self._local_problem(s, new)
             agent.rebase(local, values={j: s.rows_base.u[j] for j in local.partners}, finals=s.finals)
+            agent.min_iter = agent.iteration + self.cfg.admm_after_rebase
             s.admm_needed = None
             s.rebased += 1
         agent.set_stop_streak(s.tree.diameter() + 2)
@@ -773,6 +774,7 @@ class AgentCore:
             "admm_status": float(["converged", "max_iter", "stalled", "local_infeasible"].index(res.status)),
             "tree_rounds": float(s.tree_rounds),
             "tree_rebased": float(s.rebased),
+            "gifts_rejected": float(0 if agent.ledger is None else agent.ledger.rejected),
             "step_rounds": float(1 + s.pre_admm_rounds + res.rounds),
             "tree_fallback": float(s.tree is not None and s.tree.tree_status() != "ok"),
             "tree_edges_incident": float(len(s.enforced)),

@@ -104,6 +104,9 @@ class ControlConfig:
     # after the first tree round on the rows of the previous tree and switches to the agreed tree's rows when the
     # agreement ends (agent.py, docs/algorithms.md "Tree and C-ADMM in the same rounds"). False: the tree first
     tree_overlap: bool = True
+    # with tree_overlap: C-ADMM iterations a robot runs at least after its rows changed, whatever the budget K (the
+    # changed connectivity rows start at the half split and need them; docs/algorithms.md; measured)
+    admm_after_rebase: int = 0
     beacon_copies: int = 2  # each beacon is sent this many times (independent losses; duplicates are ignored)
     # a robot heard within this many steps but missing from this step's table is a silent neighbour (agent.py)
     silent_horizon_steps: int = 3
@@ -140,6 +143,8 @@ class ControlConfig:
                 or self.silent_horizon_steps < 1:
             raise ConfigError("admm_max_iter, admm_tau_max, tree_round_budget, beacon_copies, silent_horizon_steps: "
                               "must be >= 1")
+        if self.admm_after_rebase < 0:
+            raise ConfigError(f"admm_after_rebase: must be >= 0, got {self.admm_after_rebase}")
         if self.gamma_s * self.dt_s > 1.0:
             raise ConfigError(f"gamma_s: gamma_s * dt_s must be <= 1 (section 3.2), got {self.gamma_s * self.dt_s}")
         for o in self.obstacles:

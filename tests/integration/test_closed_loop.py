@@ -3,7 +3,8 @@
 The sim server (sim_server, its own metrics code) grades every method from the true positions; the
 references are the centralised solution of the same problem (central-lct) and the baselines. These are the
 long tests of the suite: `make test` runs them beside the unit tests on two pytest-xdist workers. The module
-holds one 250-step dec-lct run (paper48-kf seed 0) and a 60-step one under faults; dec-lct against the central
+holds one 120-step dec-lct run (paper48-kf seed 0, about half of the scenario's 250 steps; 250 steps over 3 seeds
+are `swarm bench reliability --scenario paper48-kf`) and a 60-step one under faults; dec-lct against the central
 QP step by step is tests/integration/test_admm_accuracy.py (60 steps); more seeds and longer lossy runs are
 the job of `swarm bench safety`, `swarm bench reliability` and `swarm bench admm --online`. Tests that share
 runs (cached per worker in the module's directory) are pinned to one worker with `xdist_group`; each dec-lct
@@ -21,7 +22,7 @@ import pytest
 from sim_server.rundir import load_metrics_csv
 from swarm_agents.runtime.run import RunOptions, run_memory
 
-# A 250-step dec-lct run takes about 12.5 min alone on this 2-core machine (more when it is shared); the suite's
+# A 250-step dec-lct run took about 12.5 min alone on this 2-core machine (more when it is shared); the suite's
 # 900 s per-test timeout (pyproject) fired inside the agent host in the middle of such a run, which the runner
 # then reported as a crashed agent. These tests get 45 min each.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(2700)]
@@ -112,8 +113,8 @@ def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
 
 @pytest.mark.xdist_group("closed-loop-dec-lct-kf")
 def test_kalman_scenario_is_collision_free_and_connected(runs: Path) -> None:
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0)
-    assert summary["steps_completed"] == 250
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=120)
+    assert summary["steps_completed"] == 120
     assert summary["collisions"] == 0
     assert all(r.safety_margin >= 0.0 for r in rows)
     assert _connected_every_step(rows)

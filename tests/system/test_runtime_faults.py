@@ -89,7 +89,10 @@ def test_a_partition_from_the_cli_cuts_traffic_then_heals_to_one_tree(tmp_path: 
 def test_faults_change_at_run_time_over_ctl_faults(tmp_path: Path, endpoint: str, leftovers: Leftovers) -> None:
     out = tmp_path / "run"
     ns = fresh_namespace(prefix="test")
-    run = subprocess.Popen([sys.executable, "-m", "swarm_agents.cli", "run", *SMALL8, "--steps", "45", "--out",
+    # long enough that the plan can be switched on, held for 10 steps and cleared while the run goes on (a step of
+    # 8 robots over loopback takes ~0.3 s; each `swarm faults` call opens a Zenoh session, ~1 s)
+    steps = 90
+    run = subprocess.Popen([sys.executable, "-m", "swarm_agents.cli", "run", *SMALL8, "--steps", str(steps), "--out",
                             str(out), "--listen", endpoint, "--namespace", ns, "--quiet", "--agents-per-process", "4",
                             "--round-timeout-ms", "100"],
                            cwd=ROOT, env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -109,7 +112,8 @@ def test_faults_change_at_run_time_over_ctl_faults(tmp_path: Path, endpoint: str
             run.kill()
     assert not leftovers(endpoint, 20.0)
     drops = fault_drops(out)
-    assert len(drops) == 45
+    assert len(drops) == steps
+    assert switched_off + 2 < steps, "the run ended before the clear could be seen"
     assert drops[4] == 0, "faults before any plan was sent"
     assert drops[switched_on + 9] > drops[switched_on], f"no drops while the plan was on: {drops}"
     # after the clear (give the plan a step to arrive): no more drops
