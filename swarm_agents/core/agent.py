@@ -543,7 +543,7 @@ class AgentCore:
         tree_partners = [j for j in tree_partners if not np.isnan(x[j, 0]) and j not in self.lost]
         conn = [canonical(self.rid, j) for j in sorted(tree_partners)]
         safety = [canonical(self.rid, j) for j in sorted(mutual)]
-        rows = problem.build_rows(self.cfg, self.spec, x, c, safety, conn, robots=[self.rid])
+        rows = problem.build_rows(self.cfg, self.spec, x, c, safety, conn, robots=[self.rid], u_nom=u)
         rows = self._with_half_split(s, rows, x, c, one_sided)
         rows = self._with_static_bodies(s, rows)
         local = LocalProblem.from_rows(self.rid, rows, s.u_nom)

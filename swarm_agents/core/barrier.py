@@ -9,7 +9,7 @@ row (a, b) means a^T u_i + b >= 0. Rows come out unnormalised; :func:`normalize`
 coefficient norm (constants in m/s) before they enter a solver.
 
 Families:
-- certified (default): S-LIN (3.2), O-LIN (3.3), C-BOX (3.4);
+- certified (default): S-LIN (3.2), O-LIN (3.3), C-BOX (3.4), with a fixed or a per-pair chosen split;
 - faithful: F-S, F-O, F-C (3.1), optional ``quirk2r``;
 - deterministic: C-DET connectivity and S-LIN with z = 0 (8.4, the MCCST baseline).
 Kept out: which pairs get rows (see :mod:`problem`), solvers.
@@ -103,6 +103,27 @@ def cbox(xi: F, xj: F, Si: F, Sj: F, r_comm: float, gamma: float, sigma: float,
         v[:, k, 1] = a * n[:, 1] + tt * t[:, 1]
     b = gamma * (r_comm * r_comm - (v[:, :, 0] * v[:, :, 0] + v[:, :, 1] * v[:, :, 1])) - margin
     return -2.0 * v, 2.0 * v, b
+
+
+def cbox_composed(xi: F, xj: F, Si: F, Sj: F, ui: F, uj: F, r_comm: float, gamma: float, sigma: float,
+                  splits: tuple[tuple[float, float, float], ...], margin: float = 0.0,
+                  fallback: F | None = None) -> tuple[F, F, F, NDArray[np.int64]]:
+    """C-BOX with each pair's split chosen from ``splits`` ("optimal composition", docs/algorithms.md).
+
+    For every candidate split the pair's four rows are built with :func:`cbox` and scored by their
+    :func:`edge_weight` at the nominal controls ui, uj (m,2): the signed normalised violation of the most
+    violated row. The smallest score wins, ties going to the earlier split. Everything is elementwise, so a
+    pair gets the same split and the same bits alone or in any batch. Returns the rows of :func:`cbox` and the
+    chosen index into ``splits`` (m,).
+    """
+    built = [cbox(xi, xj, Si, Sj, r_comm, gamma, sigma, sp, margin, fallback) for sp in splits]
+    score = np.stack([edge_weight(ai, aj, b, ui, uj) for ai, aj, b in built], axis=1)  # (m, K)
+    pick = np.argmin(score, axis=1).astype(np.int64)
+    rows = np.arange(pick.shape[0])
+    ai = np.stack([r[0] for r in built], axis=1)[rows, pick]
+    aj = np.stack([r[1] for r in built], axis=1)[rows, pick]
+    b = np.stack([r[2] for r in built], axis=1)[rows, pick]
+    return ai, aj, b, pick
 
 
 def cdet(xi: F, xj: F, r_comm: float, gamma: float, margin: float = 0.0) -> tuple[F, F, F]:

@@ -77,6 +77,6 @@ class CentralPlanner:
             radio = {(min(a, b), max(a, b)) for a, b in links}
             tree = tuple(e for e in tree if e in radio)
             self.tree = tree
-        rows = problem.build_rows(self.cfg, self.spec, x_hat, cov, edges, tree)
+        rows = problem.build_rows(self.cfg, self.spec, x_hat, cov, edges, tree, u_nom=u_nom)
         res = self.qp.solve(rows, u_nom)
         return Plan(res.u, u_nom, tree, status, fell_back, res.status, rows.n_pair_rows)

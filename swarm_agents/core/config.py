@@ -19,6 +19,11 @@ Estimator = Literal["raw", "kalman"]
 AdmmVariant = Literal["one-exchange", "two-exchange"]
 LocalSolver = Literal["daqp", "osqp"]
 UncertifiedAnswer = Literal["iterate", "least-violating"]
+ConnSplit = Literal["fixed", "optimal"]
+
+# eps_hi fractions the "optimal" connectivity split tries after the configured one (docs/algorithms.md,
+# "Optimal composition"); eps_lo keeps its configured fraction and eps_b takes the rest
+CONN_SPLIT_GRID = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
 
@@ -55,7 +60,13 @@ class ControlConfig:
     dt_s: float = 0.033
     rows: RowFamily = "certified"
     quirk2r: bool = False
+    # C-BOX miss budget eps = 1 - sigma_c as fractions (eps_hi, eps_lo, eps_b) of eps (docs/algorithms.md,
+    # "Optimal composition")
     eps_split: tuple[float, float, float] = (0.475, 0.05, 0.475)
+    # per connectivity edge: "fixed" builds C-BOX with eps_split; "optimal" with the split among eps_split and
+    # CONN_SPLIT_GRID whose rows the nominal controls violate least (docs/algorithms.md, "Optimal composition").
+    # Certified rows only (faithful and deterministic rows have no split)
+    conn_split: ConnSplit = "fixed"
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()
@@ -111,6 +122,12 @@ class ControlConfig:
         if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
                 abs(sum(self.eps_split) - 1.0) > 1e-9:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.conn_split not in ("fixed", "optimal"):
+            raise ConfigError(f"conn_split: fixed or optimal, got {self.conn_split!r}")
+        if self.conn_split == "optimal" and self.eps_split[1] + max(CONN_SPLIT_GRID) >= 1.0:
+            raise ConfigError(f"eps_split: with conn_split = optimal eps_lo's fraction must be below "
+                              f"{1.0 - max(CONN_SPLIT_GRID):g} (the grid's eps_hi goes to {max(CONN_SPLIT_GRID)}), "
+                              f"got {self.eps_split[1]}")
         if self.admm_uncertified not in ("iterate", "least-violating"):
             raise ConfigError(f"admm_uncertified: iterate or least-violating, got {self.admm_uncertified!r}")
         if self.step_round_budget < 0 or self.step_round_budget in (1, 2):
@@ -131,6 +148,14 @@ class ControlConfig:
         if len(c) != 2 or any(len(r) != 2 for r in c) or c[0][1] != c[1][0] or c[0][0] < 0 or c[1][1] < 0 \
                 or c[0][0] * c[1][1] - c[0][1] ** 2 < -1e-15:
             raise ConfigError(f"actuation_cov: a symmetric positive semidefinite 2x2 matrix, got {c}")
+
+    @property
+    def conn_splits(self) -> tuple[tuple[float, float, float], ...]:
+        """The C-BOX splits an edge may use: eps_split alone ("fixed"), or eps_split then the grid ("optimal")."""
+        if self.conn_split == "fixed":
+            return (self.eps_split,)
+        lo = self.eps_split[1]
+        return (self.eps_split, *((hi, lo, 1.0 - hi - lo) for hi in CONN_SPLIT_GRID))
 
     @property
     def cbox_discrete_margin(self) -> float:
@@ -201,3 +226,4 @@ class MethodSpec:
         if method == "fixed-graph":
             return cls(method, conn_rows=fam, tree="fixed-graph")
         return cls(method, conn_rows=fam, decentralized=(method == "dec-lct"))
+

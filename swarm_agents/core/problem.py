@@ -51,14 +51,25 @@ def candidate_edges(x_hat: F, r_comm: float, links: Iterable[Edge] | None) -> li
     return [(int(a), int(b)) for a, b in pairs[keep]]
 
 
-def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
-    """Unnormalised connectivity rows of m pairs: (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1."""
+def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None = None,
+              uj: F | None = None) -> tuple[F, F, F]:
+    """Unnormalised connectivity rows of m pairs: (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1.
+
+    ``ui``, ``uj`` (m,2) are the pairs' nominal controls, which ``cfg.conn_split = "optimal"`` needs to choose
+    each C-BOX split (docs/algorithms.md, "Optimal composition"); the other rows do not use them.
+    """
     margin = cfg.cbox_discrete_margin
     if spec.conn_rows == "deterministic":
         return barrier.cdet(xi, xj, cfg.r_comm_m, cfg.gamma_c, margin)
     if spec.conn_rows == "faithful":
         return barrier.faithful_connectivity(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, margin)
-    return barrier.cbox(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, cfg.eps_split, margin)
+    if cfg.conn_split == "fixed":
+        return barrier.cbox(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, cfg.eps_split, margin)
+    if ui is None or uj is None:
+        raise ValueError("conn_split = optimal: the connectivity rows need the pairs' nominal controls")
+    ai, aj, b, _ = barrier.cbox_composed(xi, xj, Si, Sj, ui, uj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c,
+                                         cfg.conn_splits, margin)
+    return ai, aj, b
 
 
 def safety_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
@@ -96,7 +107,7 @@ def edge_weights(cfg: ControlConfig, spec: MethodSpec, edges: Sequence[Edge], x_
         return {}
     e = np.asarray(edges, dtype=np.int64)
     i, j = e[:, 0], e[:, 1]
-    ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
+    ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j], u_nom[i], u_nom[j])
     w = barrier.edge_weight(ai, aj, b, u_nom[i], u_nom[j])
     return {(int(a), int(c)): float(x) for a, c, x in zip(i, j, w, strict=True)}
 
@@ -131,8 +142,9 @@ class RowSet:
 
 
 def build_pair_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safety_pairs: Sequence[Edge],
-                    conn_edges: Sequence[Edge]) -> tuple[I, I, F, F, F, I]:
-    """Normalised pair rows for the given safety pairs and enforced connectivity edges (all i < j)."""
+                    conn_edges: Sequence[Edge], u_nom: F | None = None) -> tuple[I, I, F, F, F, I]:
+    """Normalised pair rows for the given safety pairs and enforced connectivity edges (all i < j); ``u_nom``
+    (N,2), the nominal controls, is needed for connectivity edges with ``cfg.conn_split = "optimal"``."""
     parts: list[tuple[I, I, F, F, F, I]] = []
     if safety_pairs:
         e = np.asarray(safety_pairs, dtype=np.int64)
@@ -144,7 +156,8 @@ def build_pair_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safe
     if conn_edges:
         e = np.asarray(conn_edges, dtype=np.int64)
         i, j = e[:, 0], e[:, 1]
-        ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j])
+        ui, uj = (None, None) if u_nom is None else (u_nom[i], u_nom[j])
+        ai, aj, b = conn_rows(cfg, spec, x_hat[i], x_hat[j], cov[i], cov[j], ui, uj)
         k = b.shape[1]
         ai_n, aj_n, b_n = barrier.normalize(ai, aj, b)
         assert aj_n is not None
@@ -159,9 +172,9 @@ def build_pair_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safe
 
 
 def build_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F, safety_pairs: Sequence[Edge],
-               conn_edges: Sequence[Edge], robots: Sequence[int] | None = None) -> RowSet:
-    """Every row of the central QP (6.1) for one step."""
-    pi, pj, ai, aj, b, kind = build_pair_rows(cfg, spec, x_hat, cov, safety_pairs, conn_edges)
+               conn_edges: Sequence[Edge], robots: Sequence[int] | None = None, u_nom: F | None = None) -> RowSet:
+    """Every row of the central QP (6.1) for one step (``u_nom``: see :func:`build_pair_rows`)."""
+    pi, pj, ai, aj, b, kind = build_pair_rows(cfg, spec, x_hat, cov, safety_pairs, conn_edges, u_nom)
     rob = list(range(x_hat.shape[0])) if robots is None else list(robots)
     si, sa, sb = obstacle_rows(cfg, spec, x_hat, cov, rob)
     return RowSet(pi, pj, ai, aj, b, kind, si, sa, sb)

@@ -96,7 +96,7 @@ def step_problem(cfg: ControlConfig, lay: Layout, x_hat: F) -> tuple[RowSet, F, 
     edges = problem.candidate_edges(x_hat, cfg.r_comm_m, None)
     weights = problem.edge_weights(cfg, spec, edges, x_hat, lay.cov, u_nom)
     t = tree.lct(list(range(n)), weights, list(lay.groups))
-    rows = problem.build_rows(cfg, spec, x_hat, lay.cov, edges, t.edges)
+    rows = problem.build_rows(cfg, spec, x_hat, lay.cov, edges, t.edges, u_nom=u_nom)
     g = nx.Graph()
     g.add_nodes_from(range(n))
     g.add_edges_from(zip(rows.pi.tolist(), rows.pj.tolist(), strict=True))

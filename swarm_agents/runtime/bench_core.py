@@ -64,7 +64,7 @@ def bench_core(sizes: tuple[int, ...] = (48, 200, 1000), repeats: int = 7, quick
             t1 = time.perf_counter()
             tr = tree.lct(range(n), w, groups)
             t2 = time.perf_counter()
-            rows = problem.build_rows(cfg, spec, x_hat, cov, edges, tr.edges)
+            rows = problem.build_rows(cfg, spec, x_hat, cov, edges, tr.edges, u_nom=u_nom)
             res = qp.solve(rows, u_nom)
             t3 = time.perf_counter()
             t_rows.append(t1 - t0)

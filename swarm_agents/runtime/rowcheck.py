@@ -4,8 +4,9 @@ certified answer").
 For every recorded step the central problem is rebuilt from what the robots reported: each command's estimate
 (``est_x``, ``est_y``, ``est_c..`` in its diagnostics), the radio of that step (true positions before the step,
 ``pairs_within`` R_c: the sim's own radio model, without link loss), the pairs measured within R_c among those
-links (the safety pairs) and the recorded tree edges, with :func:`problem.build_rows`, the row builder the
-central planner uses. The applied commands are then evaluated on every pair and obstacle row.
+links (the safety pairs), the recorded tree edges and each command's nominal control (which chooses the C-BOX
+split with ``conn_split = "optimal"``), with :func:`problem.build_rows`, the row builder the central planner
+uses. The applied commands are then evaluated on every pair and obstacle row.
 
 Rows the robots could not both hold (a neighbour that did not hear the other, a tree edge only one end
 enforced) are counted too: this is the reference, not the robots' own view. On a perfect channel the two agree.
@@ -81,7 +82,8 @@ def rebuilt_steps(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: i
         safety = problem.candidate_edges(np.nan_to_num(x), cfg.r_comm_m, links)
         tree = [(min(a, b), max(a, b)) for a, b in st["edges"] if have[a] and have[b]]
         robots = [r for r in range(n) if have[r]]
-        rows = problem.build_rows(cfg, spec, np.nan_to_num(x), c, safety, sorted(set(tree)), robots=robots)
+        rows = problem.build_rows(cfg, spec, np.nan_to_num(x), c, safety, sorted(set(tree)), robots=robots,
+                                  u_nom=np.nan_to_num(st["u_nom"]))
         yield st, rows, have
         truth_before = st["truth"]
 

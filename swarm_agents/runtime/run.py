@@ -291,6 +291,7 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                    bad_messages_dropped=int(stats.get("bad_messages_dropped", 0)),
                    extra={
                        "estimator": p.cfg.estimator, "sigma": [p.cfg.sigma_s, p.cfg.sigma_o, p.cfg.sigma_c],
+                       "conn_split": p.cfg.conn_split,
                        "steps_requested": p.steps, "wall_s": wall_s,
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),
