@@ -13,10 +13,15 @@ feasible plus the unfinished iterations, not noise:
 - per step, the perturbation sum |u - u_nom|^2 is at least the central optimum's (the commands are feasible for
   the central problem, so less would mean the reference is wrong) and at most 6 % above it;
 - per robot-step, |u - u*|: median <= 0.006, 95th percentile <= 0.02, max <= 0.06 m/s (alpha = 0.5 m/s).
+
+The same holds, over a shorter run, with each edge's C-BOX split chosen per step (``conn_split = "optimal"``,
+docs/algorithms.md "Optimal composition"): the robots choose it from what they hear, the rebuilt reference from
+what they reported; the reference rows must differ from the fixed split's (the option took effect).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -31,16 +36,18 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("admm-accuracy"), pytest
 STEPS = 60
 
 
-def test_dec_lct_commands_match_the_central_qp_of_every_step(tmp_path: Path) -> None:
-    opts = RunOptions(scenario="paper48", method="dec-lct", steps=STEPS, seed=0, out=tmp_path / "dec",
-                      transport="memory", progress=False)
+@pytest.mark.parametrize(("conn_split", "steps"), [("fixed", STEPS), ("optimal", 15)])
+def test_dec_lct_commands_match_the_central_qp_of_every_step(tmp_path: Path, conn_split: str, steps: int) -> None:
+    opts = RunOptions(scenario="paper48", method="dec-lct", steps=steps, seed=0, out=tmp_path / "dec",
+                      transport="memory", progress=False, control_overrides=(("conn_split", conn_split),))
     run_memory(opts)
     summary = json.loads((tmp_path / "dec" / "summary.json").read_text())
-    assert summary["steps_completed"] == STEPS
+    assert summary["steps_completed"] == steps and summary["conn_split"] == conn_split
     assert summary["round_deadlines_fired"] == 0  # fault-free lockstep: the channel closes every round
-    assert summary["answers"]["certified"] == 48 * STEPS
+    assert summary["answers"]["certified"] == 48 * steps
     assert summary["disconnected_steps_global"] == 0 and summary["disconnected_steps_subgroup"] == 0
     p = load(opts)
+    assert p.cfg.conn_split == conn_split
     assert check_run(tmp_path / "dec", p.scenario, p.cfg, 0).pair_rows_violated == 0
     qp = CentralQp(p.cfg.alpha_mps, p.cfg.slack_weight)
     errors, ratios = [], []
@@ -50,9 +57,14 @@ def test_dec_lct_commands_match_the_central_qp_of_every_step(tmp_path: Path) -> 
         assert ref.status == "optimal"
         errors.append(np.hypot(*(st["u"] - ref.u).T))
         ratios.append(float(((st["u"] - st["u_nom"]) ** 2).sum() / ((ref.u - st["u_nom"]) ** 2).sum()))
+    if conn_split == "optimal":
+        fixed = dataclasses.replace(p.cfg, conn_split="fixed")
+        pairs = zip(rebuilt_steps(tmp_path / "dec", p.scenario, p.cfg, 0),
+                    rebuilt_steps(tmp_path / "dec", p.scenario, fixed, 0), strict=True)
+        assert any(not np.array_equal(a[1].b, b[1].b) for a, b in pairs)
     e = np.concatenate(errors)
     print(f"\n|u - u*| median {np.median(e):.4f} p95 {np.percentile(e, 95):.4f} max {e.max():.4f} m/s; "
           f"perturbation ratio per step {min(ratios):.4f} to {max(ratios):.4f}")
-    assert len(ratios) == STEPS
+    assert len(ratios) == steps
     assert min(ratios) >= 1.0 - 1e-6 and max(ratios) <= 1.06
     assert np.median(e) <= 0.006 and np.percentile(e, 95) <= 0.02 and e.max() <= 0.06

@@ -21,13 +21,18 @@ ALPHA = 0.5
 BIG_W = 1e3  # > sum |w|: puts every inter-group edge after every intra-group edge (4.3)
 
 
-def instance(seed: int) -> tuple[ControlConfig, np.ndarray, np.ndarray, np.ndarray, list[int]]:
+# the candidate C-BOX splits of conn_split = "optimal" (docs/algorithms.md, "Optimal composition")
+SPLITS = [ref.SPLIT] + [(h, 0.05, 1.0 - h - 0.05) for h in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)]
+
+
+def instance(seed: int, conn_split: str = "fixed") -> tuple[ControlConfig, np.ndarray, np.ndarray, np.ndarray,
+                                                            list[int]]:
     """4 x 3 jittered grid (spacing 0.25), one subgroup per grid row, random targets, one obstacle nearby."""
     rng = np.random.default_rng(seed)
     gx, gy = np.meshgrid(np.arange(4) * 0.25, np.arange(3) * 0.25)
     x = np.column_stack([gx.ravel(), gy.ravel()]) - [0.375, 0.25] + rng.uniform(-0.03, 0.03, (N, 2))
     groups = [k // 4 for k in range(N)]
-    cfg = ControlConfig(alpha_mps=ALPHA, obstacles=((0.0, 0.85),))
+    cfg = ControlConfig(alpha_mps=ALPHA, obstacles=((0.0, 0.85),), conn_split=conn_split)  # type: ignore[arg-type]
     targets = rng.uniform(-1.5, 1.5, (N, 2))
     return cfg, x, np.tile(ref.COV, (N, 1, 1)), targets, groups
 
@@ -43,10 +48,17 @@ def ref_edges(x: np.ndarray, r_comm: float) -> list[tuple[int, int]]:
     return [(i, j) for i in range(N) for j in range(i + 1, N) if np.linalg.norm(x[i] - x[j]) <= r_comm]
 
 
-def ref_conn_rows(method: str, cfg: ControlConfig, x: np.ndarray, i: int, j: int) -> list:
-    if method == "mccst":
+def ref_conn_rows(method: str, cfg: ControlConfig, x: np.ndarray, i: int, j: int,
+                  u_nom: np.ndarray | None = None) -> list:
+    if method.startswith("mccst"):
         return [ref.cdet(x[i], x[j], cfg.r_comm_m, cfg.gamma_c)]
-    return ref.cbox(x[i], x[j], ref.COV, ref.COV, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c)
+    if cfg.conn_split == "fixed":
+        return ref.cbox(x[i], x[j], ref.COV, ref.COV, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c)
+    # brute force: the candidate split whose rows the nominal controls violate least (first on ties)
+    assert u_nom is not None
+    cands = [ref.cbox(x[i], x[j], ref.COV, ref.COV, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, sp) for sp in SPLITS]
+    return min(cands, key=lambda rows: ref.edge_weight(rows, u_nom[i], u_nom[j]))
+
 
 
 def ref_tree(method: str, cfg: ControlConfig, x: np.ndarray, targets: np.ndarray,
@@ -55,14 +67,15 @@ def ref_tree(method: str, cfg: ControlConfig, x: np.ndarray, targets: np.ndarray
     u_nom = ref_nominal(x, targets, cfg)
     g = nx.Graph()
     for i, j in ref_edges(x, cfg.r_comm_m):
-        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j), u_nom[i], u_nom[j])
+        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j, u_nom), u_nom[i], u_nom[j])
         g.add_edge(i, j, weight=w + BIG_W * (groups[i] != groups[j]))
     mst = nx.minimum_spanning_tree(g, algorithm="kruskal")
     return tuple(sorted((min(e), max(e)) for e in mst.edges()))
 
 
 def ref_dense_rows(method: str, cfg: ControlConfig, x: np.ndarray, safety: list[tuple[int, int]],
-                   tree: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray, int]:
+                   tree: tuple[tuple[int, int], ...],
+                   u_nom: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Independently rebuilt, normalised rows as G u + g >= 0 over the stacked u (2N,); and the obstacle row count."""
     use_z = method != "mccst"
     G_rows, g = [], []
@@ -80,7 +93,7 @@ def ref_dense_rows(method: str, cfg: ControlConfig, x: np.ndarray, safety: list[
                                            use_z=use_z))
         add(i, ai, j, aj, b)
     for i, j in tree:
-        for row in ref_conn_rows(method, cfg, x, i, j):
+        for row in ref_conn_rows(method, cfg, x, i, j, u_nom):
             ai, aj, b = ref.unit_row(*row)
             add(i, ai, j, aj, b)
     n_obs = 0
@@ -95,9 +108,10 @@ def ref_dense_rows(method: str, cfg: ControlConfig, x: np.ndarray, safety: list[
 
 
 def check_rows_hold(method: str, cfg: ControlConfig, x: np.ndarray, u: np.ndarray,
-                    safety: list[tuple[int, int]], tree: tuple[tuple[int, int], ...]) -> None:
+                    safety: list[tuple[int, int]], tree: tuple[tuple[int, int], ...],
+                    u_nom: np.ndarray | None = None) -> None:
     """Every independently rebuilt (normalised) row value >= -1e-6 at u, and the 8-gon bound."""
-    G, g, n_obs = ref_dense_rows(method, cfg, x, safety, tree)
+    G, g, n_obs = ref_dense_rows(method, cfg, x, safety, tree, u_nom)
     assert n_obs > 0
     vals = G @ u.reshape(-1) + g
     assert vals.min() >= -1e-6, vals.min()
@@ -119,19 +133,20 @@ def test_nominal_method_returns_the_saturated_nominal_control(seed: int) -> None
 
 
 @pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
-@pytest.mark.parametrize("method", ["central-lct", "mccst"])
-def test_lct_methods_enforce_the_subgroup_first_mst_and_their_rows(method: str, seed: int) -> None:
-    cfg, x, cov, targets, groups = instance(seed)
+@pytest.mark.parametrize(("method", "conn_split"), [("central-lct", "fixed"), ("central-lct", "optimal"),
+                                                    ("mccst", "fixed")])
+def test_lct_methods_enforce_the_subgroup_first_mst_and_their_rows(method: str, conn_split: str, seed: int) -> None:
+    cfg, x, cov, targets, groups = instance(seed, conn_split)
     plan = CentralPlanner(cfg, method, groups).plan(x, cov, targets, None)
     tree = ref_tree(method, cfg, x, targets, groups)
     assert plan.tree == tree
     assert plan.tree_status == "ok" and not plan.tree_fallback
     safety = ref_edges(x, cfg.r_comm_m)
-    k = 1 if method == "mccst" else 4
+    k = 1 if method.startswith("mccst") else 4
     assert plan.n_pair_rows == len(safety) + k * len(tree)
     assert plan.qp_status == "optimal"
     np.testing.assert_allclose(plan.u_nom, ref_nominal(x, targets, cfg), atol=1e-15)
-    check_rows_hold(method, cfg, x, plan.u, safety, tree)
+    check_rows_hold(method, cfg, x, plan.u, safety, tree, ref_nominal(x, targets, cfg))
     assert not np.allclose(plan.u, plan.u_nom, atol=1e-6)  # some row is active: the check is not vacuous
 
 
