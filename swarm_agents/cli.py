@@ -20,7 +20,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # BLAS threads oversubscribe 2 cores badly (set before numpy loads)
 
 METHODS_HELP = ("dec-lct (the paper, decentralised agents; default), central-lct (same tree and QP solved "
-                "centrally: the reference), mccst (LCT without uncertainty), fixed-lct (initial LCT frozen), "
+                "centrally: the reference), mccst (LCT without uncertainty, deterministic safety rows), "
+                "mccst-uncertain (the same with uncertainty-aware safety rows), fixed-lct (initial LCT frozen), "
                 "fixed-graph (initial communication graph frozen), nominal (no constraints)")
 
 

@@ -25,7 +25,7 @@ ConnSplit = Literal["fixed", "optimal"]
 # "Optimal composition"); eps_lo keeps its configured fraction and eps_b takes the rest
 CONN_SPLIT_GRID = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
-METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
+METHODS = ("dec-lct", "central-lct", "mccst", "mccst-uncertain", "fixed-lct", "fixed-graph", "nominal")
 
 
 class ConfigError(ValueError):
@@ -70,6 +70,8 @@ class ControlConfig:
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()
+    # the mccst baseline keeps the uncertainty-aware safety rows (S-LIN, O-LIN with z(sigma)); the run is then
+    # labelled mccst-uncertain, the method of that name (method_label). Default: deterministic safety (z = 0)
     mccst_uncertain_safety: bool = False
     slack_weight: float = 1e4
     estimator: Estimator = "raw"
@@ -219,11 +221,19 @@ class MethodSpec:
         fam = cfg.rows
         if method == "nominal":
             return cls(method, constrained=False)
-        if method == "mccst":
-            return cls(method, conn_rows="deterministic", safety_z=cfg.mccst_uncertain_safety)
+        if method in ("mccst", "mccst-uncertain"):
+            uncertain = method == "mccst-uncertain" or cfg.mccst_uncertain_safety
+            return cls(method, conn_rows="deterministic", safety_z=uncertain)
         if method == "fixed-lct":
             return cls(method, conn_rows=fam, tree="fixed-lct")
         if method == "fixed-graph":
             return cls(method, conn_rows=fam, tree="fixed-graph")
         return cls(method, conn_rows=fam, decentralized=(method == "dec-lct"))
 
+
+def method_label(method: str, cfg: ControlConfig) -> str:
+    """The name a run of ``method`` under ``cfg`` records: ``mccst`` with ``mccst_uncertain_safety`` is the
+    ``mccst-uncertain`` method, so a run directory's summary says which MCCST baseline ran."""
+    if method == "mccst" and cfg.mccst_uncertain_safety:
+        return "mccst-uncertain"
+    return method

@@ -30,7 +30,7 @@ from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
 from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
-from swarm_agents.core.config import METHODS, ConfigError, ControlConfig
+from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, method_label
 from transport.droplog import merge_counts
 from transport.fault import FaultPlan, Partition
 from transport.keyexpr import fresh_namespace
@@ -112,6 +112,7 @@ def load(opts: RunOptions) -> Prepared:
     if opts.sigma is not None:
         overrides.update(sigma_s=opts.sigma, sigma_o=opts.sigma, sigma_c=opts.sigma)
     cfg = control_config(scenario, overrides)
+    opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
     try:
         faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
                            duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))

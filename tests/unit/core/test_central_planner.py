@@ -77,7 +77,7 @@ def ref_dense_rows(method: str, cfg: ControlConfig, x: np.ndarray, safety: list[
                    tree: tuple[tuple[int, int], ...],
                    u_nom: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Independently rebuilt, normalised rows as G u + g >= 0 over the stacked u (2N,); and the obstacle row count."""
-    use_z = method != "mccst"
+    use_z = method != "mccst"  # mccst-uncertain keeps the uncertainty-aware safety rows
     G_rows, g = [], []
 
     def add(i: int, ai: np.ndarray, j: int | None, aj: np.ndarray | None, b: float) -> None:
@@ -134,7 +134,7 @@ def test_nominal_method_returns_the_saturated_nominal_control(seed: int) -> None
 
 @pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
 @pytest.mark.parametrize(("method", "conn_split"), [("central-lct", "fixed"), ("central-lct", "optimal"),
-                                                    ("mccst", "fixed")])
+                                                    ("mccst", "fixed"), ("mccst-uncertain", "fixed")])
 def test_lct_methods_enforce_the_subgroup_first_mst_and_their_rows(method: str, conn_split: str, seed: int) -> None:
     cfg, x, cov, targets, groups = instance(seed, conn_split)
     plan = CentralPlanner(cfg, method, groups).plan(x, cov, targets, None)

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from swarm_agents.core.config import ConfigError, ControlConfig, MethodSpec
+from swarm_agents.core.config import ConfigError, ControlConfig, MethodSpec, method_label
 
 
 def test_defaults_are_the_section82_proposals() -> None:
@@ -110,3 +110,20 @@ def test_gamma_s_dt_above_one_is_rejected() -> None:
 def test_unknown_method_is_rejected_and_named() -> None:
     with pytest.raises(ConfigError, match="method"):
         MethodSpec.for_method("dec-mst", ControlConfig())
+
+
+@pytest.mark.parametrize(("method", "flag", "safety_z", "label"), [
+    ("mccst", False, False, "mccst"),
+    ("mccst", True, True, "mccst-uncertain"),
+    ("mccst-uncertain", False, True, "mccst-uncertain"),
+    ("mccst-uncertain", True, True, "mccst-uncertain"),
+    ("central-lct", True, True, "central-lct"),
+])
+def test_mccst_both_ways_by_name(method: str, flag: bool, safety_z: bool, label: str) -> None:
+    """MCCST's safety rows are deterministic (z = 0) unless asked for by method name or by the flag, and the
+    label a run records says which of the two ran."""
+    cfg = ControlConfig(mccst_uncertain_safety=flag)
+    spec = MethodSpec.for_method(method, cfg)
+    assert spec.safety_z is safety_z
+    assert spec.conn_rows == ("deterministic" if method.startswith("mccst") else "certified")
+    assert method_label(method, cfg) == label
