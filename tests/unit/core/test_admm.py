@@ -47,7 +47,7 @@ def instance(n: int, seed: int) -> tuple[ControlConfig, RowSet, F]:
     edges = problem.candidate_edges(x, cfg.r_comm_m, None)
     t = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [int(g) for g in groups])
     assert t.status == "ok"
-    return cfg, problem.build_rows(cfg, spec, x, cov, edges, t.edges), u_nom
+    return cfg, problem.build_rows(cfg, spec, x, cov, edges, t.edges, u_nom=u_nom), u_nom
 
 
 def central(cfg: ControlConfig, rows: RowSet, u_nom: F, delta: float = 0.0) -> tuple[F, float]:

@@ -384,8 +384,8 @@ def test_half_and_anchored_splits_sum_to_the_pair_row(seed: int) -> None:
 def test_discrete_margin_lowers_every_cbox_constant_by_dt_2alpha_squared(dt: float, alpha: float) -> None:
     xi, xj, Si, Sj = random_pairs(seed=3)
     spec = MethodSpec.for_method("central-lct", ControlConfig())
-    off = ControlConfig(dt_s=dt, alpha_mps=alpha)
-    on = ControlConfig(dt_s=dt, alpha_mps=alpha, discrete_margin=True)
+    off = ControlConfig(dt_s=dt, alpha_mps=alpha, conn_split="fixed")  # the reference rows below: the fixed split
+    on = ControlConfig(dt_s=dt, alpha_mps=alpha, discrete_margin=True, conn_split="fixed")
     ai0, aj0, b0 = problem.conn_rows(off, spec, xi, xj, Si, Sj)
     ai1, aj1, b1 = problem.conn_rows(on, spec, xi, xj, Si, Sj)
     assert b0.shape == (50, 4)

@@ -177,7 +177,7 @@ def test_every_candidate_split_spends_exactly_the_miss_budget_and_keeps_eps_lo()
     for (h, lo, rest), (rh, rlo, rrest) in zip(got, CANDIDATES, strict=True):
         assert (h, lo) == (rh, rlo) and rest == pytest.approx(rrest, abs=1e-15)
         assert lo == 0.05 and min(h, lo, rest) > 0.0 and h + lo + rest == pytest.approx(1.0, abs=1e-15)
-    assert ControlConfig().conn_splits == (FIXED,)
+    assert ControlConfig(conn_split="fixed").conn_splits == (FIXED,)
 
 
 @pytest.mark.parametrize("gamma", [1.0, 2.0, 5.0], ids=lambda g: f"gamma{g:g}")
@@ -272,11 +272,12 @@ def test_optimal_split_needs_the_nominal_controls() -> None:
     with pytest.raises(ValueError, match="nominal controls"):
         problem.build_pair_rows(OPTIMAL, SPEC, x, cov, [], [(0, 1)])
     # the fixed split does not use them, and deterministic (mccst) rows have no split
-    fixed = problem.build_pair_rows(ControlConfig(), SPEC, x, cov, [], [(0, 1)])
-    assert np.array_equal(fixed[4], problem.build_pair_rows(ControlConfig(), SPEC, x, cov, [], [(0, 1)], u)[4])
+    fixed_cfg = ControlConfig(conn_split="fixed")
+    fixed = problem.build_pair_rows(fixed_cfg, SPEC, x, cov, [], [(0, 1)])
+    assert np.array_equal(fixed[4], problem.build_pair_rows(fixed_cfg, SPEC, x, cov, [], [(0, 1)], u)[4])
     mccst = MethodSpec.for_method("mccst", OPTIMAL)
     assert np.array_equal(problem.build_pair_rows(OPTIMAL, mccst, x, cov, [], [(0, 1)])[4],
-                          problem.build_pair_rows(ControlConfig(), mccst, x, cov, [], [(0, 1)])[4])
+                          problem.build_pair_rows(fixed_cfg, mccst, x, cov, [], [(0, 1)])[4])
 
 
 @pytest.mark.parametrize(("table", "field"), [
@@ -289,6 +290,6 @@ def test_bad_conn_split_settings_are_rejected_and_named(table: dict[str, object]
         ControlConfig.from_mapping(table)
 
 
-def test_conn_split_is_read_from_a_table() -> None:
-    assert ControlConfig.from_mapping({"conn_split": "optimal"}).conn_split == "optimal"
-    assert ControlConfig().conn_split == "fixed"
+def test_conn_split_is_read_from_a_table_and_defaults_to_optimal() -> None:
+    assert ControlConfig.from_mapping({"conn_split": "fixed"}).conn_split == "fixed"
+    assert ControlConfig().conn_split == "optimal"  # the measured default (docs/algorithms.md)

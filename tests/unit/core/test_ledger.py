@@ -39,7 +39,7 @@ def safe_state(seed: int, n_x: int = 4, n_y: int = 3) -> tuple[ControlConfig, Ro
     spec = MethodSpec.for_method("central-lct", cfg)
     edges = problem.candidate_edges(x, 0.3, None)
     t = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [0] * n)
-    rows = problem.build_rows(cfg, spec, x, cov, edges, t.edges)
+    rows = problem.build_rows(cfg, spec, x, cov, edges, t.edges, u_nom=u_nom)
     assert rows.b.min() >= 0.0 and rows.sb.min(initial=0.0) >= 0.0  # the property's precondition
     assert rows.sb.shape[0] > 0 and (rows.kind == problem.CONNECTIVITY).any()
     return cfg, rows, u_nom
@@ -58,7 +58,7 @@ def tight_state(seed: int) -> tuple[ControlConfig, RowSet, F]:
     spec = MethodSpec.for_method("central-lct", cfg)
     edges = problem.candidate_edges(x, cfg.r_comm_m, None)
     t = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [0] * n)
-    rows = problem.build_rows(cfg, spec, x, cov, edges, t.edges)
+    rows = problem.build_rows(cfg, spec, x, cov, edges, t.edges, u_nom=u_nom)
     assert (rows.b < 0).any()
     return cfg, rows, u_nom
 

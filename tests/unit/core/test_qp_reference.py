@@ -52,7 +52,7 @@ def rows_for(n: int, seed: int) -> tuple[RowSet, np.ndarray, ControlConfig]:
     weights = problem.edge_weights(cfg, spec, edges, x, cov, u_nom)
     tree = lct(list(range(n)), weights, groups)
     assert tree.status == "ok"
-    return problem.build_rows(cfg, spec, x, cov, edges, tree.edges), u_nom, cfg
+    return problem.build_rows(cfg, spec, x, cov, edges, tree.edges, u_nom=u_nom), u_nom, cfg
 
 
 def dense_rows(rows: RowSet, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -164,7 +164,7 @@ def contradictory_rows() -> RowSet:
 
 def physical_infeasible_rows() -> tuple[RowSet, np.ndarray, ControlConfig]:
     """Two robots 0.19 m apart with R_c = 0.2: C-BOX demands closing at ~0.3 m/s along n, S-LIN allows 0.06."""
-    cfg = ControlConfig(alpha_mps=ALPHA, r_comm_m=0.2)
+    cfg = ControlConfig(alpha_mps=ALPHA, r_comm_m=0.2, conn_split="fixed")  # the docstring's numbers
     spec = MethodSpec.for_method("central-lct", cfg)
     x = np.array([[0.19, 0.0], [0.0, 0.0]])
     cov = np.tile(ref.COV, (2, 1, 1))
@@ -177,7 +177,7 @@ def physical_infeasible_rows() -> tuple[RowSet, np.ndarray, ControlConfig]:
 def stretched_fallback_edge() -> tuple[RowSet, np.ndarray]:
     """9a fallback: a kept tree edge at d_hat = 1.2 m > R_c = 0.6 m gets its C-BOX rows only; closing the gap
     at the demanded rate needs |u_i - u_j| > 2 alpha cos(pi/8), so the hard QP is infeasible."""
-    cfg = ControlConfig(alpha_mps=ALPHA)
+    cfg = ControlConfig(alpha_mps=ALPHA, conn_split="fixed")
     spec = MethodSpec.for_method("central-lct", cfg)
     x = np.array([[1.2, 0.0], [0.0, 0.0]])
     rows = problem.build_rows(cfg, spec, x, np.tile(ref.COV, (2, 1, 1)), [], [(0, 1)])

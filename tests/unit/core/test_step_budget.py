@@ -66,7 +66,8 @@ def test_certified_commands_satisfy_the_rows_both_robots_hold(budget: int, seed:
     safety = problem.candidate_edges(x, cfg.r_comm_m, links)
     held = {r: set(cores[r].prev_tree) for r in cores}
     tree = sorted(set().union(*held.values()))
-    rows = problem.build_rows(cfg, spec, x, cov, safety, tree)
+    u_nom = np.array([cmds[r].u_nom for r in range(N_ROBOTS)])  # the nominal controls choose the C-BOX splits
+    rows = problem.build_rows(cfg, spec, x, cov, safety, tree, u_nom=u_nom)
     u = np.array([cmds[r].u for r in range(N_ROBOTS)])
     ok = np.array([cmds[r].diag["certified"] == 1.0 for r in range(N_ROBOTS)])
     pair, single = rows.residuals(u)
