@@ -618,7 +618,7 @@ class AgentCore:
         tree_partners = [j for j in tree_partners if not np.isnan(b.x[j, 0]) and j not in self.lost]
         conn = [canonical(self.rid, j) for j in sorted(tree_partners)]
         safety = [canonical(self.rid, j) for j in sorted(b.mutual)]
-        rows = problem.build_rows(self.cfg, self.spec, b.x, b.c, safety, conn, robots=[self.rid])
+        rows = problem.build_rows(self.cfg, self.spec, b.x, b.c, safety, conn, robots=[self.rid], u_nom=b.u)
         rows = self._with_half_split(rows, b.x, b.c, list(b.one_sided))
         if b.bodies:
             assert s.x_hat is not None and s.cov is not None

@@ -21,8 +21,13 @@ LocalSolver = Literal["daqp", "osqp"]
 UncertifiedAnswer = Literal["iterate", "least-violating"]
 GraphReading = Literal["measured-and-heard", "measured"]
 GRAPH_READINGS = ("measured-and-heard", "measured")
+ConnSplit = Literal["fixed", "optimal"]
 
-METHODS = ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal")
+# eps_hi fractions the "optimal" connectivity split tries after the configured one (docs/algorithms.md,
+# "Optimal composition"); eps_lo keeps its configured fraction and eps_b takes the rest
+CONN_SPLIT_GRID = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+
+METHODS = ("dec-lct", "central-lct", "mccst", "mccst-uncertain", "fixed-lct", "fixed-graph", "nominal")
 
 
 class ConfigError(ValueError):
@@ -57,7 +62,13 @@ class ControlConfig:
     dt_s: float = 0.033
     rows: RowFamily = "certified"
     quirk2r: bool = False
+    # C-BOX miss budget eps = 1 - sigma_c as fractions (eps_hi, eps_lo, eps_b) of eps (docs/algorithms.md,
+    # "Optimal composition")
     eps_split: tuple[float, float, float] = (0.475, 0.05, 0.475)
+    # per connectivity edge: "fixed" builds C-BOX with eps_split; "optimal" (default, chosen by measurement) with
+    # the split among eps_split and CONN_SPLIT_GRID whose rows the nominal controls violate least
+    # (docs/algorithms.md, "Optimal composition"). Certified rows only (faithful and deterministic have no split)
+    conn_split: ConnSplit = "optimal"
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()
@@ -71,6 +82,8 @@ class ControlConfig:
     # the tree (its edge weight is +inf); its safety rows stay. 0 (default): no line-of-sight rule. The scenario
     # sets it to world.obstacle_radius_m when radio.los = true (swarm_agents/runtime/setup.py).
     los_radius_m: float = 0.0
+    # the mccst baseline keeps the uncertainty-aware safety rows (S-LIN, O-LIN with z(sigma)); the run is then
+    # labelled mccst-uncertain, the method of that name (method_label). Default: deterministic safety (z = 0)
     mccst_uncertain_safety: bool = False
     slack_weight: float = 1e4
     estimator: Estimator = "raw"
@@ -132,6 +145,12 @@ class ControlConfig:
         if len(self.eps_split) != 3 or any(not (0 < e < 1) for e in self.eps_split) or \
                 abs(sum(self.eps_split) - 1.0) > 1e-9:
             raise ConfigError(f"eps_split: three fractions in (0, 1) summing to 1, got {self.eps_split}")
+        if self.conn_split not in ("fixed", "optimal"):
+            raise ConfigError(f"conn_split: fixed or optimal, got {self.conn_split!r}")
+        if self.conn_split == "optimal" and self.eps_split[1] + max(CONN_SPLIT_GRID) >= 1.0:
+            raise ConfigError(f"eps_split: with conn_split = optimal eps_lo's fraction must be below "
+                              f"{1.0 - max(CONN_SPLIT_GRID):g} (the grid's eps_hi goes to {max(CONN_SPLIT_GRID)}), "
+                              f"got {self.eps_split[1]}")
         if self.admm_uncertified not in ("iterate", "least-violating"):
             raise ConfigError(f"admm_uncertified: iterate or least-violating, got {self.admm_uncertified!r}")
         if self.step_round_budget < 0 or self.step_round_budget in (1, 2):
@@ -154,6 +173,14 @@ class ControlConfig:
         if len(c) != 2 or any(len(r) != 2 for r in c) or c[0][1] != c[1][0] or c[0][0] < 0 or c[1][1] < 0 \
                 or c[0][0] * c[1][1] - c[0][1] ** 2 < -1e-15:
             raise ConfigError(f"actuation_cov: a symmetric positive semidefinite 2x2 matrix, got {c}")
+
+    @property
+    def conn_splits(self) -> tuple[tuple[float, float, float], ...]:
+        """The C-BOX splits an edge may use: eps_split alone ("fixed"), or eps_split then the grid ("optimal")."""
+        if self.conn_split == "fixed":
+            return (self.eps_split,)
+        lo = self.eps_split[1]
+        return (self.eps_split, *((hi, lo, 1.0 - hi - lo) for hi in CONN_SPLIT_GRID))
 
     @property
     def cbox_discrete_margin(self) -> float:
@@ -221,10 +248,19 @@ class MethodSpec:
         fam = cfg.rows
         if method == "nominal":
             return cls(method, constrained=False)
-        if method == "mccst":
-            return cls(method, conn_rows="deterministic", safety_z=cfg.mccst_uncertain_safety)
+        if method in ("mccst", "mccst-uncertain"):
+            uncertain = method == "mccst-uncertain" or cfg.mccst_uncertain_safety
+            return cls(method, conn_rows="deterministic", safety_z=uncertain)
         if method == "fixed-lct":
             return cls(method, conn_rows=fam, tree="fixed-lct")
         if method == "fixed-graph":
             return cls(method, conn_rows=fam, tree="fixed-graph")
         return cls(method, conn_rows=fam, decentralized=(method == "dec-lct"))
+
+
+def method_label(method: str, cfg: ControlConfig) -> str:
+    """The name a run of ``method`` under ``cfg`` records: ``mccst`` with ``mccst_uncertain_safety`` is the
+    ``mccst-uncertain`` method, so a run directory's summary says which MCCST baseline ran."""
+    if method == "mccst" and cfg.mccst_uncertain_safety:
+        return "mccst-uncertain"
+    return method

@@ -31,7 +31,7 @@ from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
 from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
-from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, MethodSpec
+from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, MethodSpec, method_label
 from transport.droplog import merge_counts
 from transport.fault import FaultPlan, Partition
 from transport.keyexpr import fresh_namespace
@@ -114,6 +114,7 @@ def load(opts: RunOptions) -> Prepared:
         overrides.update(sigma_s=opts.sigma, sigma_o=opts.sigma, sigma_c=opts.sigma)
     cfg = control_config(scenario, overrides)
     MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
+    opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
     try:
         faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
                            duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
@@ -294,6 +295,7 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                    extra={
                        "estimator": p.cfg.estimator, "sigma": [p.cfg.sigma_s, p.cfg.sigma_o, p.cfg.sigma_c],
                        "graph": p.cfg.graph, "radio_los": p.scenario.radio.los, "los_radius_m": p.cfg.los_radius_m,
+                       "conn_split": p.cfg.conn_split,
                        "steps_requested": p.steps, "wall_s": wall_s,
                        "messages_dropped_by_fault": int(stats.get("messages_dropped_fault", 0)),
                        "missing_commands": int(stats.get("missing_commands", 0)),

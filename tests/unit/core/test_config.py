@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from swarm_agents.core.config import ConfigError, ControlConfig, MethodSpec
+from swarm_agents.core.config import ConfigError, ControlConfig, MethodSpec, method_label
 
 
 def test_defaults_are_the_section82_proposals() -> None:
@@ -16,6 +16,7 @@ def test_defaults_are_the_section82_proposals() -> None:
     assert (cfg.r_safe_m, cfg.r_obs_m, cfg.r_comm_m) == (0.06, 0.23, 0.6)
     assert (cfg.gamma_s, cfg.gamma_o, cfg.gamma_c, cfg.alpha_mps, cfg.dt_s) == (2.0, 2.0, 2.0, 0.5, 0.033)
     assert cfg.eps_split == (0.475, 0.05, 0.475)
+    assert cfg.conn_split == "optimal"
 
 
 def test_config_is_frozen() -> None:
@@ -139,3 +140,20 @@ def test_dec_lct_refuses_the_measured_reading_in_one_line() -> None:
     for method in ("central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
         MethodSpec.for_method(method, cfg)
     MethodSpec.for_method("dec-lct", ControlConfig())
+
+
+@pytest.mark.parametrize(("method", "flag", "safety_z", "label"), [
+    ("mccst", False, False, "mccst"),
+    ("mccst", True, True, "mccst-uncertain"),
+    ("mccst-uncertain", False, True, "mccst-uncertain"),
+    ("mccst-uncertain", True, True, "mccst-uncertain"),
+    ("central-lct", True, True, "central-lct"),
+])
+def test_mccst_both_ways_by_name(method: str, flag: bool, safety_z: bool, label: str) -> None:
+    """MCCST's safety rows are deterministic (z = 0) unless asked for by method name or by the flag, and the
+    label a run records says which of the two ran."""
+    cfg = ControlConfig(mccst_uncertain_safety=flag)
+    spec = MethodSpec.for_method(method, cfg)
+    assert spec.safety_z is safety_z
+    assert spec.conn_rows == ("deterministic" if method.startswith("mccst") else "certified")
+    assert method_label(method, cfg) == label
