@@ -14,7 +14,12 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from swarm_agents.core import agent as core
+from swarm_agents.core import problem
+from swarm_agents.core.config import ControlConfig, MethodSpec
 
 Lose = Callable[[int, int, core.Publish], bool]
 
@@ -110,3 +115,55 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
         for r in sorted(r for r, t in wake.items() if t <= now and r not in commands):
             apply(r, cores[r].handle(core.Tick(now), now_ns=now))
     return commands, now
+
+
+class CountingCore(core.AgentCore):
+    """An AgentCore that records the message rounds it publishes in: (kind, round) of every tree and C-ADMM
+    message (the beacon round is one more), counted from its effects, not from its diagnostics."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.published: set[tuple[str, int]] = set()
+
+    def handle_many(self, events, now_ns=None):  # type: ignore[no-untyped-def]
+        out = super().handle_many(events, now_ns)
+        for e in out:
+            if isinstance(e, core.Publish) and e.kind != "beacon":
+                self.published.add((e.kind, int(e.body.round)))  # type: ignore[union-attr]
+        return out
+
+
+def rounds_used(cores: Mapping[int, core.AgentCore]) -> list[int]:
+    """Per robot (id order), the message rounds it published in this step, the beacon's included."""
+    return [1 + len(cores[r].published) for r in sorted(cores)]  # type: ignore[attr-defined]
+
+
+def assert_certified_rows_hold(cmds: Mapping[int, core.CommandOut], cores: Mapping[int, core.AgentCore],
+                               x: NDArray[np.float64], cov: NDArray[np.float64], links: Sequence[tuple[int, int]],
+                               cfg: ControlConfig, label: str) -> None:
+    """Wherever both robots of a row are certified, the row of the central problem rebuilt here from the same
+    estimates (``problem.build_rows``, the central planner's builder) holds: a safety row once both heard each
+    other's beacon, a connectivity row once both enforce the edge; and every certified robot's obstacle rows.
+    Asserts that at least a quarter of the rows were checked (the property is not vacuous)."""
+    n = len(cores)
+    spec = MethodSpec.for_method("central-lct", cfg)
+    safety = problem.candidate_edges(x, cfg.r_comm_m, links)
+    held = {r: set(cores[r].prev_tree) for r in cores}
+    tree = sorted(set().union(*held.values()))
+    u_nom = np.array([cmds[r].u_nom for r in range(n)])  # the nominal controls choose the C-BOX splits
+    rows = problem.build_rows(cfg, spec, x, cov, safety, tree, u_nom=u_nom)
+    u = np.array([cmds[r].u for r in range(n)])
+    ok = np.array([cmds[r].diag["certified"] == 1.0 for r in range(n)])
+    pair, single = rows.residuals(u)
+    both = ok[rows.pi] & ok[rows.pj]
+    conn = rows.kind == problem.CONNECTIVITY
+    edge_held = np.array([(int(a), int(b)) in held[int(a)] and (int(a), int(b)) in held[int(b)]
+                          for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
+    heard = {r: set(cores[r].s.beacons) for r in cores}  # type: ignore[union-attr]
+    mutual = np.array([int(b) in heard[int(a)] and int(a) in heard[int(b)]
+                       for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
+    check = both & np.where(conn, edge_held, mutual)
+    print(f"{label}: {int(ok.sum())}/{n} certified, {int(check.sum())}/{rows.b.shape[0]} rows checked")
+    assert check.sum() >= 0.25 * rows.b.shape[0]
+    assert pair[check].min() >= -1e-9
+    assert single[ok[rows.si]].min(initial=0.0) >= -1e-9

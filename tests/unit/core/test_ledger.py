@@ -45,8 +45,8 @@ def safe_state(seed: int, n_x: int = 4, n_y: int = 3) -> tuple[ControlConfig, Ro
     return cfg, rows, u_nom
 
 
-def tight_state(seed: int) -> tuple[ControlConfig, RowSet, F]:
-    """A jittered 0.2 m grid of 48 with rows that u = 0 violates (b < 0): only joint motion repairs them."""
+def _tight_grid(seed: int) -> tuple[ControlConfig, F, F, F, MethodSpec, list[tuple[int, int]]]:
+    """A jittered 0.2 m grid of 48: config, estimates, covariances, nominal controls, spec, candidate edges."""
     n_x, n_y, n = 8, 6, 48
     rng = np.random.default_rng(seed)
     gx, gy = np.meshgrid(np.arange(n_x) * 0.2, np.arange(n_y) * 0.2)
@@ -56,7 +56,13 @@ def tight_state(seed: int) -> tuple[ControlConfig, RowSet, F]:
     cov = np.tile(np.diag([0.003, 0.004]), (n, 1, 1))
     u_nom = problem.nominal_control(x, rng.uniform(-1.5, 1.5, (n, 2)), cfg)
     spec = MethodSpec.for_method("central-lct", cfg)
-    edges = problem.candidate_edges(x, cfg.r_comm_m, None)
+    return cfg, x, cov, u_nom, spec, problem.candidate_edges(x, cfg.r_comm_m, None)
+
+
+def tight_state(seed: int) -> tuple[ControlConfig, RowSet, F]:
+    """``_tight_grid`` with rows that u = 0 violates (b < 0): only joint motion repairs them."""
+    cfg, x, cov, u_nom, spec, edges = _tight_grid(seed)
+    n = x.shape[0]
     t = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [0] * n)
     rows = problem.build_rows(cfg, spec, x, cov, edges, t.edges, u_nom=u_nom)
     assert (rows.b < 0).any()
@@ -236,21 +242,13 @@ def test_targets_of_a_row_sum_to_the_row() -> None:
 def two_trees(seed: int) -> tuple[ControlConfig, RowSet, RowSet, F]:
     """``tight_state``'s swarm with two row sets that differ only in the tree: the LCT under the nominal
     controls, and under the reversed ones (as when the agreement ends on another tree than the one in force)."""
-    n_x, n_y, n = 8, 6, 48
-    rng = np.random.default_rng(seed)
-    gx, gy = np.meshgrid(np.arange(n_x) * 0.2, np.arange(n_y) * 0.2)
-    x = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    x = x - x.mean(axis=0) + rng.uniform(-0.03, 0.03, x.shape)
-    cfg = ControlConfig()
-    cov = np.tile(np.diag([0.003, 0.004]), (n, 1, 1))
-    u_nom = problem.nominal_control(x, rng.uniform(-1.5, 1.5, (n, 2)), cfg)
-    spec = MethodSpec.for_method("central-lct", cfg)
-    edges = problem.candidate_edges(x, cfg.r_comm_m, None)
+    cfg, x, cov, u_nom, spec, edges = _tight_grid(seed)
+    n = x.shape[0]
     t_a = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, u_nom), [0] * n)
     t_b = tree.lct(list(range(n)), problem.edge_weights(cfg, spec, edges, x, cov, -u_nom), [0] * n)
     assert len(set(t_a.edges) ^ set(t_b.edges)) >= 4
-    return cfg, problem.build_rows(cfg, spec, x, cov, edges, t_a.edges), \
-        problem.build_rows(cfg, spec, x, cov, edges, t_b.edges), u_nom
+    return cfg, problem.build_rows(cfg, spec, x, cov, edges, t_a.edges, u_nom=u_nom), \
+        problem.build_rows(cfg, spec, x, cov, edges, t_b.edges, u_nom=u_nom), u_nom
 
 
 def _row_keys(rows: RowSet) -> list[tuple[float, ...]]:

@@ -24,24 +24,9 @@ from swarm_agents.core.config import MethodSpec
 from swarm_agents.core.qp import CentralQp
 from swarm_agents.runtime.setup import control_config
 
-from ._lockstep import run_step
+from ._lockstep import CountingCore, assert_certified_rows_hold, rounds_used, run_step
 
 N_ROBOTS = 48
-
-
-class _Counting(core.AgentCore):
-    """Records (kind, round) of every tree and C-ADMM message it publishes."""
-
-    def __init__(self, *args: object, **kw: object) -> None:
-        super().__init__(*args, **kw)  # type: ignore[arg-type]
-        self.published: set[tuple[str, int]] = set()
-
-    def handle_many(self, events, now_ns=None):  # type: ignore[no-untyped-def]
-        out = super().handle_many(events, now_ns)
-        for e in out:
-            if isinstance(e, core.Publish) and e.kind != "beacon":
-                self.published.add((e.kind, int(e.body.round)))  # type: ignore[union-attr]
-        return out
 
 
 def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = None):  # type: ignore[no-untyped-def]
@@ -50,7 +35,7 @@ def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = N
     if max_iter is not None:
         cfg = dataclasses.replace(cfg, admm_max_iter=max_iter)
     groups = [int(g) for g in group_of(scenario)]
-    cores = {r: _Counting(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
+    cores = {r: CountingCore(r, groups[r], N_ROBOTS, cfg, "dec-lct") for r in range(N_ROBOTS)}
     world = World(scenario, seed=seed)
     obs = world.observe()
     first = {r: [core.ObsIn(0, obs.measured[r], obs.cov[r], obs.targets[r])] for r in cores}
@@ -85,14 +70,13 @@ def test_overlapped_agreement_gives_the_central_tree_in_fewer_rounds(seed: int) 
         assert ovl_cores[r].prev_tree == seq_cores[r].prev_tree
         assert set(ovl_cores[r].prev_tree) == {e for e in ref.edges if r in e}
     # rounds, counted from what the robots published
-    used_seq = max(1 + len(c.published) for c in seq_cores.values())
-    used_ovl = max(1 + len(c.published) for c in ovl_cores.values())
+    used_seq, used_ovl = max(rounds_used(seq_cores)), max(rounds_used(ovl_cores))
     tree_rounds = max(int(seq[r].diag["tree_rounds"]) for r in seq)
     print(f"seed {seed}: rounds {used_seq} -> {used_ovl}, tree rounds {tree_rounds}")
     assert used_ovl <= used_seq - (tree_rounds - 2)
     assert sum(int(ovl[r].diag["tree_rebased"]) for r in ovl) > 0  # step 0 has no tree in force: rows change
     # the commands: both solve the central problem of the agreed tree
-    rows = problem.build_rows(cfg, spec, x, cov, edges, ref.edges)
+    rows = problem.build_rows(cfg, spec, x, cov, edges, ref.edges, u_nom=u_nom)
     star = CentralQp(cfg.alpha_mps, cfg.slack_weight).solve(rows, u_nom)
     assert star.status == "optimal"
     for cmds in (seq, ovl):
@@ -110,24 +94,5 @@ def test_under_loss_every_robot_answers_and_certified_commands_hold_the_rows_bot
     beacon, a connectivity row once both enforce the edge)."""
     cmds, cores, world, obs, cfg = _step0(seed, overlap=True, drop=drop, max_iter=max_iter)
     assert sorted(cmds) == list(range(N_ROBOTS))
-    x, cov = obs.measured, obs.cov
-    spec = MethodSpec.for_method("central-lct", cfg)
-    safety = problem.candidate_edges(x, cfg.r_comm_m, world.radio_links())
-    held = {r: set(cores[r].prev_tree) for r in cores}
-    rows = problem.build_rows(cfg, spec, x, cov, safety, sorted(set().union(*held.values())))
-    u = np.array([cmds[r].u for r in range(N_ROBOTS)])
-    ok = np.array([cmds[r].diag["certified"] == 1.0 for r in range(N_ROBOTS)])
-    pair, single = rows.residuals(u)
-    both = ok[rows.pi] & ok[rows.pj]
-    conn = rows.kind == problem.CONNECTIVITY
-    edge_held = np.array([(int(a), int(b)) in held[int(a)] and (int(a), int(b)) in held[int(b)]
-                          for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
-    heard = {r: set(cores[r].s.beacons) for r in cores}  # type: ignore[union-attr]
-    mutual = np.array([int(b) in heard[int(a)] and int(a) in heard[int(b)]
-                       for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
-    check = both & np.where(conn, edge_held, mutual)
-    print(f"seed {seed} drop {drop}: {int(ok.sum())}/{N_ROBOTS} certified, {int(check.sum())}/{rows.b.shape[0]} "
-          "rows checked")
-    assert check.sum() >= 0.25 * rows.b.shape[0]
-    assert pair[check].min() >= -1e-9
-    assert single[ok[rows.si]].min(initial=0.0) >= -1e-9
+    assert_certified_rows_hold(cmds, cores, obs.measured, obs.cov, world.radio_links(), cfg,
+                               f"seed {seed} drop {drop} K {max_iter or cfg.admm_max_iter}")
