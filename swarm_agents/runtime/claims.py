@@ -21,8 +21,18 @@ The claims (paper §IV, Figs. 2 and 3), by key:
   disconnecting is outside that reading);
 - R1: the decentralised solution performs like the centralised one (Fig. 3c): mean perturbation ratio.
 
-S1, S2, G1, G2 and R1 are repeated for every extra Dec-LCT variant present (e.g. ``graph=measured``),
-against the central run of the same variant.
+Variant rows. A run label ``variant(base, reading)`` (``"central-lct (graph=measured)"``, ``"mccst (certain
+safety, graph=measured)"``) is ``base`` run with the ``[control]`` overrides ``reading``; its claims are keyed
+``<key>/<reading>``, as of ``base`` in the default reading:
+
+- of ``central-lct``: S1, G1, G2 (the centralised solution is safe and keeps the swarm and every subgroup
+  connected when it reads the graph that way);
+- of ``mccst (certain safety)``: M1; of ``mccst (uncertain safety)``: M2 (MCCST disconnects under uncertainty);
+- of ``dec-lct``: S1, S2, G1, G2, and R1 against ``central-lct`` in the same reading.
+
+A reading with a central-lct run and no dec-lct run has no R1 row, and ``notes`` says so. ``graph=measured``
+is such a reading by design: dec-lct refuses ``graph = "measured"`` (a robot cannot keep an edge to a robot it
+never hears; docs/algorithms.md, "The communication graph"), so only the central methods run it.
 
 Kept out: running anything and reading files (``reproduce`` does both).
 """
@@ -47,6 +57,31 @@ FIXED_GRAPH = "fixed-graph"
 NOMINAL = "nominal"
 BASELINES = (FIXED_LCT, FIXED_GRAPH, MCCST_CERTAIN, MCCST_UNCERTAIN)
 """The paper's baselines (Fig. 2d-f), MCCST in both readings of its safety rows."""
+MEASURED = "graph=measured"
+"""The reading of the communication graph from measured positions alone (the paper's section II), which only
+the central methods accept."""
+
+
+def variant(base: str, reading: str) -> str:
+    """The run label of ``base`` with the overrides ``reading``: ``"central-lct (graph=measured)"``,
+    ``"mccst (certain safety, graph=measured)"``."""
+    return f"{base[:-1]}, {reading})" if base.endswith(")") else f"{base} ({reading})"
+
+
+def reading_of(label: str, base: str) -> str | None:
+    """``reading`` if ``label`` is ``variant(base, reading)``, else None."""
+    head = f"{base[:-1]}, " if base.endswith(")") else f"{base} ("
+    inner = label[len(head):-1] if label.startswith(head) and label.endswith(")") else ""
+    return inner if inner and "(" not in inner and ")" not in inner else None
+
+
+CENTRAL_MEASURED = variant(CENTRAL, MEASURED)
+MCCST_CERTAIN_MEASURED = variant(MCCST_CERTAIN, MEASURED)
+READINGS = {MEASURED: ("the communication graph read from measured positions alone (graph = \"measured\", the "
+                       "paper's section II) instead of the default measured-and-heard",
+                       "dec-lct refuses graph = \"measured\" by design: a robot cannot keep an edge to a robot it "
+                       "never hears (docs/algorithms.md, \"The communication graph\")")}
+"""For ``notes``: per reading, what it is and why it has no dec-lct run."""
 
 DEADLOCK_FACTOR = 2.0
 """F1: the fixed graph deadlocks if its mean final task distance is at least this many times Dec-LCT's."""
@@ -159,10 +194,26 @@ def _zero_every_seed(label: str, key: str, also: str | None = None) -> Judge:
     return judge
 
 
-def _dec_rows(dec: str, central: str, suffix: str) -> list[_Spec]:
-    """S1, S2, G1, G2, R1 for one Dec-LCT variant (``suffix`` names it in the key and the claim)."""
-    who = "Dec-LCT" if not suffix else f"Dec-LCT ({suffix})"
-    tag = "" if not suffix else f"/{suffix}"
+def _safety_rows(label: str, who: str, tag: str) -> list[_Spec]:
+    """S1, S2, G1, G2 of the run label ``label`` (``who`` names it in the claim, ``tag`` ends the key)."""
+    return [
+        _Spec(f"S1{tag}", f"{who} is safe: no collision (Fig. 3a)", "collisions (robot pairs closer than the "
+              "robot diameter + robots inside an obstacle, summed over steps)", "holds if 0 in every seed",
+              (label,), _zero_every_seed(label, "collisions")),
+        _Spec(f"S2{tag}", f"{who} is safe: the Fig. 3a margin stays positive", "steps_negative_margin, "
+              "min_safety_margin [m]", "holds if steps_negative_margin = 0 in every seed", (label,),
+              _zero_every_seed(label, "steps_negative_margin", "min_safety_margin")),
+        _Spec(f"G1{tag}", f"{who} keeps the swarm globally connected (Fig. 3b)", "disconnected_steps_global "
+              "(steps with lambda2 = 0), min_lambda2", "holds if 0 in every seed", (label,),
+              _zero_every_seed(label, "disconnected_steps_global", "min_lambda2")),
+        _Spec(f"G2{tag}", f"{who} keeps every subgroup connected", "disconnected_steps_subgroup (steps with "
+              "some subgroup's lambda2 = 0), min_lambda2_subgroup", "holds if 0 in every seed", (label,),
+              _zero_every_seed(label, "disconnected_steps_subgroup", "min_lambda2_subgroup")),
+    ]
+
+
+def _ratio_row(dec: str, central: str, who: str, tag: str) -> _Spec:
+    """R1: ``dec``'s mean perturbation over ``central``'s, seed by seed."""
 
     def ratio(runs: Runs) -> tuple[str, bool, dict[str, Any]]:
         d, c = _get(runs, dec, "mean_perturbation"), _get(runs, central, "mean_perturbation")
@@ -173,23 +224,9 @@ def _dec_rows(dec: str, central: str, suffix: str) -> list[_Spec]:
                 f"{central} {c.text()}")
         return text, ok, {"ratio": r.as_json(), dec: d.as_json(), central: c.as_json()}
 
-    return [
-        _Spec(f"S1{tag}", f"{who} is safe: no collision (Fig. 3a)", "collisions (robot pairs closer than the "
-              "robot diameter + robots inside an obstacle, summed over steps)", "holds if 0 in every seed", (dec,),
-              _zero_every_seed(dec, "collisions")),
-        _Spec(f"S2{tag}", f"{who} is safe: the Fig. 3a margin stays positive", "steps_negative_margin, "
-              "min_safety_margin [m]", "holds if steps_negative_margin = 0 in every seed", (dec,),
-              _zero_every_seed(dec, "steps_negative_margin", "min_safety_margin")),
-        _Spec(f"G1{tag}", f"{who} keeps the swarm globally connected (Fig. 3b)", "disconnected_steps_global "
-              "(steps with lambda2 = 0), min_lambda2", "holds if 0 in every seed", (dec,),
-              _zero_every_seed(dec, "disconnected_steps_global", "min_lambda2")),
-        _Spec(f"G2{tag}", f"{who} keeps every subgroup connected", "disconnected_steps_subgroup (steps with "
-              "some subgroup's lambda2 = 0), min_lambda2_subgroup", "holds if 0 in every seed", (dec,),
-              _zero_every_seed(dec, "disconnected_steps_subgroup", "min_lambda2_subgroup")),
-        _Spec(f"R1{tag}", f"{who}, decentralised, performs like the centralised solution (Fig. 3c)",
-              f"mean_perturbation ratio {dec} / {central}, seed by seed",
-              f"holds if every seed's ratio is within 1 ± {RATIO_TOLERANCE:g}", (dec, central), ratio),
-    ]
+    return _Spec(f"R1{tag}", f"{who}, decentralised, performs like the centralised solution (Fig. 3c)",
+                 f"mean_perturbation ratio {dec} / {central}, seed by seed",
+                 f"holds if every seed's ratio is within 1 ± {RATIO_TOLERANCE:g}", (dec, central), ratio)
 
 
 def _compare(key: str, worse: str, factor: float) -> Judge:
@@ -241,10 +278,35 @@ def _best(key: str, only_connected: bool = False) -> Judge:
     return judge
 
 
+def _mccst_row(key: str, label: str, rows: str, tag: str = "") -> _Spec:
+    """M1 / M2: MCCST run ``label`` (its safety ``rows`` named in the claim) disconnects."""
+    return _Spec(f"{key}{tag}", f"MCCST (no uncertainty) disconnects (Fig. 2f), {rows} safety rows"
+                 + (f", {tag[1:]}" if tag else ""), "disconnected_steps_global, disconnected_steps_subgroup",
+                 "holds if disconnected (either) in more than half the seeds", (label,), _mccst(label))
+
+
+def _variant_rows(label: str) -> list[_Spec]:
+    """The rows of a variant run label (none if ``label`` is no variant of dec-lct, central-lct or an MCCST)."""
+    for base in (DEC, CENTRAL, MCCST_CERTAIN, MCCST_UNCERTAIN):
+        reading = reading_of(label, base)
+        if reading is None:
+            continue
+        tag = f"/{reading}"
+        if base == DEC:
+            who = f"Dec-LCT ({reading})"
+            return [*_safety_rows(label, who, tag), _ratio_row(label, variant(CENTRAL, reading), who, tag)]
+        if base == CENTRAL:
+            rows = _safety_rows(label, f"Central LCT ({reading})", tag)
+            return [rows[0], rows[2], rows[3]]  # S1, G1, G2
+        return [_mccst_row("M1" if base == MCCST_CERTAIN else "M2", label,
+                           "certain" if base == MCCST_CERTAIN else "uncertainty-aware", tag)]
+    return []
+
+
 def specs(labels: Sequence[str]) -> list[_Spec]:
-    """The claims for a grid of run labels: the paper's, plus S/G/R rows of every extra Dec-LCT variant
-    ("dec-lct (X)" with its "central-lct (X)")."""
-    out = _dec_rows(DEC, CENTRAL, "")[:4]
+    """The claims for a grid of run labels: the paper's, then the rows of every variant label, in the order of
+    ``labels`` (see the module's "Variant rows")."""
+    out = _safety_rows(DEC, "Dec-LCT", "")
     out += [
         _Spec("F1", "The fixed initial communication graph deadlocks (Fig. 2e)", "final_task_distance [m] "
               "(mean distance to the task after the last step)", f"holds if {FIXED_GRAPH}'s mean is >= "
@@ -253,13 +315,8 @@ def specs(labels: Sequence[str]) -> list[_Spec]:
         _Spec("F2", "The fixed initial LCT has worse task performance (Fig. 2d)", "final_task_distance [m]",
               f"holds if {FIXED_LCT}'s mean > {DEC}'s", (DEC, FIXED_LCT),
               _compare("final_task_distance", FIXED_LCT, 1.0)),
-        _Spec("M1", "MCCST (no uncertainty) disconnects (Fig. 2f), certain safety rows", "disconnected_steps_"
-              "global, disconnected_steps_subgroup", "holds if disconnected (either) in more than half the seeds",
-              (MCCST_CERTAIN,), _mccst(MCCST_CERTAIN)),
-        _Spec("M2", "MCCST (no uncertainty) disconnects (Fig. 2f), uncertainty-aware safety rows",
-              "disconnected_steps_global, disconnected_steps_subgroup",
-              "holds if disconnected (either) in more than half the seeds", (MCCST_UNCERTAIN,),
-              _mccst(MCCST_UNCERTAIN)),
+        _mccst_row("M1", MCCST_CERTAIN, "certain"),
+        _mccst_row("M2", MCCST_UNCERTAIN, "uncertainty-aware"),
         _Spec("B1", "Dec-LCT has the best task performance (Fig. 3d)", "final_task_distance [m]",
               f"holds if {DEC}'s mean <= every baseline's ({', '.join(BASELINES)})", (DEC, *BASELINES),
               _best("final_task_distance")),
@@ -274,11 +331,31 @@ def specs(labels: Sequence[str]) -> list[_Spec]:
               "disconnected_steps", f"holds if {DEC}'s mean <= that of every baseline with disconnected_steps = 0 "
               "in every seed", (DEC, *BASELINES), _best("mean_perturbation", only_connected=True)),
     ]
-    out += _dec_rows(DEC, CENTRAL, "")[4:]
+    out.append(_ratio_row(DEC, CENTRAL, "Dec-LCT", ""))
     for lab in labels:
-        if lab.startswith(f"{DEC} (") and lab.endswith(")"):
-            inner = lab[len(DEC) + 2:-1]
-            out += _dec_rows(lab, f"{CENTRAL} ({inner})", inner)
+        out += _variant_rows(lab)
+    return out
+
+
+def notes(labels: Sequence[str]) -> list[str]:
+    """Lines for under the claims table: per reading with variant rows, which runs they are of, and, when it has
+    a central-lct run but no dec-lct run, that it has no R1 row and why."""
+    bases = (DEC, CENTRAL, MCCST_CERTAIN, MCCST_UNCERTAIN)
+    readings: dict[str, set[str]] = {}
+    for lab in labels:
+        for base in bases:
+            reading = reading_of(lab, base)
+            if reading is not None:
+                readings.setdefault(reading, set()).add(base)
+    out = []
+    for reading, have in readings.items():
+        what, why = READINGS.get(reading, (f"[control] {reading}", ""))
+        runs = ", ".join(variant(b, reading) for b in bases if b in have)
+        line = f"Rows `.../{reading}` are of {runs}: {what}; the rules are those of the rows without the suffix."
+        if CENTRAL in have and DEC not in have:
+            line += (f" There is no R1/{reading} (decentralised ≈ centralised): no dec-lct run reads the graph so to "
+                     f"compare with {variant(CENTRAL, reading)}" + (f"; {why}." if why else "."))
+        out.append(line)
     return out
 
 

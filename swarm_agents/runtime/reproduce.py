@@ -4,9 +4,12 @@ The run grid is a list of ``Variant`` (a label, a method and ``[control]`` overr
 scenarios and the seeds; every run is in memory on the virtual clock (:func:`run.run_memory`: deterministic, so
 a seed's result is the seed's, not one sample of it). Default grid, per scenario (``paper48``, ``paper48-kf``):
 the six methods, MCCST twice (``mccst_uncertain_safety`` false and true: "certain" / "uncertain safety"),
-and the graph-reading variant ``graph = "measured"`` of dec-lct and central-lct, which is included only when
-``ControlConfig`` has a ``graph`` field (a variant whose override names no field of this build is left out and
-the results say so).
+and the graph-reading variants ``graph = "measured"`` (the graph from measured positions alone) of the central
+methods where the reading matters: central-lct, and MCCST with certain safety rows (the paper's "MCCST
+disconnects under uncertainty" is the comparison the default measured-and-heard graph changes). There is no
+dec-lct one: dec-lct refuses ``graph = "measured"`` by design (a robot cannot keep an edge to a robot it never
+hears), so the claims have no R1 for that reading. A variant whose override names no ``ControlConfig`` field of
+this build is left out and the results say so.
 
 Run directories go to ``RUNS/<scenario>/<label>-s<seed>`` with a ``reproduce.json`` mark of what they ran
 (label, method, overrides, seed, steps, a digest of the scenario's contents); a complete one with the same mark
@@ -88,9 +91,12 @@ VARIANTS: tuple[Variant, ...] = (
     Variant(claims.FIXED_LCT, "fixed-lct", colour="C4"),
     Variant(claims.FIXED_GRAPH, "fixed-graph", colour="C5"),
     Variant(claims.NOMINAL, "nominal", colour="C7"),
-    Variant(f"{claims.DEC} (graph=measured)", "dec-lct", (("graph", "measured"),), colour="C9"),
-    Variant(f"{claims.CENTRAL} (graph=measured)", "central-lct", (("graph", "measured"),), colour="C6"),
+    Variant(claims.CENTRAL_MEASURED, "central-lct", (("graph", "measured"),), colour="C6"),
+    Variant(claims.MCCST_CERTAIN_MEASURED, "mccst", (("mccst_uncertain_safety", False), ("graph", "measured")),
+            colour="C9"),
 )
+"""The default grid. Labels of variants are ``claims.variant(base label, reading)``, which is how ``claims``
+finds their rows; ``claims.MEASURED`` is the ``graph`` override's reading."""
 
 
 def config_fields() -> frozenset[str]:
@@ -362,14 +368,16 @@ def reproduce(opts: Options) -> Path:
         steps = mine[0].steps
         runs = {v.label: [summaries[j] for j in mine if j.variant == v] for v in variants}
         rows = claims.evaluate(runs)
+        below = claims.notes(list(runs))
         fig3 = _fig3(mine, variants, opts.out / f"fig3_{name}.png", f"Fig. 3: {name}, {opts.seeds} seed(s)")
         fig2 = _fig2(mine, variants, snaps[name], opts.out, name)
         doc += [f"## {name} ({steps} steps)", "", claims.claims_table(rows, opts.seeds), "",
+                *[x for n in below for x in (n, "")],
                 "Per run label (mean ± sd over seeds):", "", claims.summary_table(runs), "",
                 f"![Fig. 3, {name}]({fig3.name})", ""]
         doc += [f"![Fig. 2, {name}, step {k}]({p.name})\n" for k, p in fig2]
         data["scenarios"][name] = {
-            "steps": steps, "claims": [dataclasses.asdict(r) for r in rows],
+            "steps": steps, "claims": [dataclasses.asdict(r) for r in rows], "claims_notes": below,
             "runs": {lab: [{"seed": j.seed, "dir": str(j.out), "summary_keys": {
                 k: summaries[j].get(k) for k in claims.SUMMARY_COLUMNS}} for j in mine if j.variant.label == lab]
                 for lab in runs}}

@@ -1,6 +1,7 @@
 """``swarm reproduce`` end to end on a short paper48 (every method, one seed): valid PNGs, every claim row, and
-the table's numbers and verdicts equal to those recomputed here from the run directories' summary.json files;
-a rerun reuses every run and regenerates the outputs whole."""
+the table's numbers and verdicts equal to those recomputed here from the run directories' summary.json files
+(the graph=measured reading: S1, G1, G2 of central-lct and M1 of MCCST with certain safety; no dec-lct run and
+no R1 for it, which the text says); a rerun reuses every run and regenerates the outputs whole."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ STEPS = 3
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PAPER_KEYS = ["S1", "S2", "G1", "G2", "F1", "F2", "M1", "M2", "B1", "B2", "B1c", "B2c", "R1"]
 BASELINES = ("fixed-lct", "fixed-graph", "mccst (certain safety)", "mccst (uncertain safety)")
+CENTRAL_MEASURED, MCCST_MEASURED = "central-lct (graph=measured)", "mccst (certain safety, graph=measured)"
 NUMBER = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
@@ -64,8 +66,10 @@ def close(got: list[float], want: list[tuple[float, float]], what: str) -> None:
         assert g == pytest.approx(w, rel=rel, abs=1e-12), (what, got, want)
 
 
-def expected(s: dict[str, list[dict[str, Any]]], dec: str, central: str) -> dict[str, tuple[list[tuple[float, float]],
-                                                                                           bool]]:
+Want = dict[str, tuple[list[tuple[float, float]], bool]]
+
+
+def expected(s: dict[str, list[dict[str, Any]]]) -> Want:
     """The numbers (in the order the cell prints them) and the verdict of every claim, from the summaries."""
 
     def v(label: str, key: str) -> list[float]:
@@ -77,6 +81,12 @@ def expected(s: dict[str, list[dict[str, Any]]], dec: str, central: str) -> dict
         nums = stat(vals) + [(bad, 0.0), (len(vals), 0.0)] + (stat(v(label, also)) if also else [])
         return nums, bad == 0
 
+    def disconnects(label: str) -> tuple[list[tuple[float, float]], bool]:
+        hit = sum(1 for x in v(label, "disconnected_steps") if x > 0)
+        return (stat(v(label, "disconnected_steps_global")) + stat(v(label, "disconnected_steps_subgroup"))
+                + [(hit, 0.0), (len(s[label]), 0.0)], hit > len(s[label]) / 2)
+
+    dec, central = "dec-lct", "central-lct"
     out = {"S1": zero(dec, "collisions"), "S2": zero(dec, "steps_negative_margin", "min_safety_margin"),
            "G1": zero(dec, "disconnected_steps_global", "min_lambda2"),
            "G2": zero(dec, "disconnected_steps_subgroup", "min_lambda2_subgroup")}
@@ -84,17 +94,12 @@ def expected(s: dict[str, list[dict[str, Any]]], dec: str, central: str) -> dict
     spread = [(min(ratios), 5e-4), (max(ratios), 5e-4)]
     out["R1"] = ([*stat(ratios), *spread, *stat(v(dec, "mean_perturbation")), *stat(v(central, "mean_perturbation"))],
                  all(abs(r - 1) <= 0.05 for r in ratios))
-    if dec != "dec-lct":
-        return out
     task = {lab: statistics.fmean(v(lab, "final_task_distance")) for lab in s}
     for key, worse, factor in (("F1", "fixed-graph", 2.0), ("F2", "fixed-lct", 1.0)):
         ok = task[worse] >= factor * task[dec] if factor != 1.0 else task[worse] > task[dec]
         out[key] = (stat(v(worse, "final_task_distance")) + stat(v(dec, "final_task_distance"))
                     + [(task[worse] / task[dec], 5e-4)], ok)
-    for key, label in (("M1", "mccst (certain safety)"), ("M2", "mccst (uncertain safety)")):
-        hit = sum(1 for x in v(label, "disconnected_steps") if x > 0)
-        out[key] = (stat(v(label, "disconnected_steps_global")) + stat(v(label, "disconnected_steps_subgroup"))
-                    + [(hit, 0.0), (len(s[label]), 0.0)], hit > len(s[label]) / 2)
+    out["M1"], out["M2"] = disconnects("mccst (certain safety)"), disconnects("mccst (uncertain safety)")
     kept = [lab for lab in BASELINES if all(x == 0 for x in v(lab, "disconnected_steps"))]
     for key, metric, labels in (("B1", "final_task_distance", BASELINES), ("B2", "mean_perturbation", BASELINES),
                                 ("B1c", "final_task_distance", kept), ("B2c", "mean_perturbation", kept)):
@@ -103,6 +108,12 @@ def expected(s: dict[str, list[dict[str, Any]]], dec: str, central: str) -> dict
         counts = [(len(labels), 0.0), (len(BASELINES), 0.0)] if key.endswith("c") and labels else []
         out[key] = (stat(v(dec, metric)) + counts + [x for b in best for x in stat(v(b, metric))],
                     all(statistics.fmean(v(dec, metric)) <= m for m in means.values()))
+    if CENTRAL_MEASURED in s:
+        out["S1/graph=measured"] = zero(CENTRAL_MEASURED, "collisions")
+        out["G1/graph=measured"] = zero(CENTRAL_MEASURED, "disconnected_steps_global", "min_lambda2")
+        out["G2/graph=measured"] = zero(CENTRAL_MEASURED, "disconnected_steps_subgroup", "min_lambda2_subgroup")
+    if MCCST_MEASURED in s:
+        out["M1/graph=measured"] = disconnects(MCCST_MEASURED)
     return out
 
 
@@ -114,7 +125,11 @@ def test_reproduce_short_paper48(tmp_path: Path, capsys: pytest.CaptureFixture[s
     err = capsys.readouterr().err
     marks = {json.loads(p.read_text())["label"]: p.parent for p in (runs / "paper48").glob("*/reproduce.json")}
     graph = "graph" in {f.name for f in dataclasses.fields(ControlConfig)}
-    assert ("dec-lct (graph=measured)" in marks) == graph and len(marks) == (9 if graph else 7)
+    assert (CENTRAL_MEASURED in marks) == (MCCST_MEASURED in marks) == graph and len(marks) == (9 if graph else 7)
+    assert not [lab for lab in marks if lab.startswith("dec-lct (")]  # dec-lct refuses graph=measured
+    if graph:
+        control = json.loads((marks[MCCST_MEASURED] / "reproduce.json").read_text())["control"]
+        assert control == [["mccst_uncertain_safety", False], ["graph", "measured"]]
     assert len(re.findall(r"^\[reproduce\] \d+/\d+ paper48 .* ETA ", err, re.M)) == len(marks)  # one per run
     summaries = {lab: [json.loads((d / "summary.json").read_text())] for lab, d in marks.items()}
     assert all(s[0]["steps_completed"] == STEPS and s[0]["seed"] == 0 for s in summaries.values())
@@ -123,12 +138,16 @@ def test_reproduce_short_paper48(tmp_path: Path, capsys: pytest.CaptureFixture[s
         png_ok(out / name)
     md = (out / "README.md").read_text()
     claims, labels = tables(md, "paper48")
-    want = expected(summaries, "dec-lct", "central-lct")
+    want = expected(summaries)
+    section = md.split("## paper48 (")[1]
     if graph:
-        want |= {f"{k}/graph=measured": x for k, x in expected(summaries, "dec-lct (graph=measured)",
-                                                                "central-lct (graph=measured)").items()}
+        assert [k for k in claims if "/" in k] == ["S1/graph=measured", "G1/graph=measured", "G2/graph=measured",
+                                                   "M1/graph=measured"]
+        assert "There is no R1/graph=measured" in section and "dec-lct refuses graph = \"measured\"" in section
     else:
-        assert "dec-lct (graph=measured): left out, this build's ControlConfig has no field graph" in md
+        for lab in (CENTRAL_MEASURED, MCCST_MEASURED):
+            assert f"{lab}: left out, this build's ControlConfig has no field graph" in md
+        assert "graph=measured" not in section
     assert sorted(claims) == sorted(want) and [k for k in claims if "/" not in k] == PAPER_KEYS
     for key, (nums, ok) in want.items():
         close(numbers(claims[key][3]), nums, key)
@@ -143,6 +162,8 @@ def test_reproduce_short_paper48(tmp_path: Path, capsys: pytest.CaptureFixture[s
             close(numbers(cell), stat([float(summaries[lab][0][key])]), f"{lab} {key}")
     results = json.loads((out / "results.json").read_text())
     assert [r["key"] for r in results["scenarios"]["paper48"]["claims"]] == list(claims)
+    assert all(n in section for n in results["scenarios"]["paper48"]["claims_notes"])
+    assert len(results["scenarios"]["paper48"]["claims_notes"]) == (1 if graph else 0)
 
     # a rerun reuses every run and rewrites the outputs whole (a snapshot step left out is gone)
     assert swarm_main([*argv[:-4], "--snapshot-steps", str(STEPS - 1)]) == 0
