@@ -278,7 +278,7 @@ def ref_tree_over(method: str, cfg: ControlConfig, x: np.ndarray, targets: np.nd
     u_nom = ref_nominal(x, targets, cfg)
     g = nx.Graph()
     for i, j in edges:
-        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j), u_nom[i], u_nom[j])
+        w = ref.edge_weight(ref_conn_rows(method, cfg, x, i, j, u_nom), u_nom[i], u_nom[j])
         g.add_edge(i, j, weight=w + BIG_W * (groups[i] != groups[j]))
     return tuple(sorted((min(e), max(e)) for e in nx.minimum_spanning_tree(g, algorithm="kruskal").edges()))
 
