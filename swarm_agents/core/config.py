@@ -65,10 +65,11 @@ class ControlConfig:
     # C-BOX miss budget eps = 1 - sigma_c as fractions (eps_hi, eps_lo, eps_b) of eps (docs/algorithms.md,
     # "Optimal composition")
     eps_split: tuple[float, float, float] = (0.475, 0.05, 0.475)
-    # per connectivity edge: "fixed" builds C-BOX with eps_split; "optimal" (default, chosen by measurement) with
-    # the split among eps_split and CONN_SPLIT_GRID whose rows the nominal controls violate least
-    # (docs/algorithms.md, "Optimal composition"). Certified rows only (faithful and deterministic have no split)
-    conn_split: ConnSplit = "optimal"
+    # per connectivity edge: "fixed" (default) builds C-BOX with eps_split; "optimal" with the split among
+    # eps_split and CONN_SPLIT_GRID whose rows the nominal controls violate least (docs/algorithms.md, "Optimal
+    # composition": 1 % less perturbation, but an uncertified step in the 60-step C-ADMM accuracy run, so not the
+    # default). Certified rows only (faithful and deterministic have no split)
+    conn_split: ConnSplit = "fixed"
     discrete_margin: bool = False
     obstacle_filter_m: float = 1.0
     obstacles: tuple[tuple[float, float], ...] = ()

@@ -16,7 +16,7 @@ def test_defaults_are_the_section82_proposals() -> None:
     assert (cfg.r_safe_m, cfg.r_obs_m, cfg.r_comm_m) == (0.06, 0.23, 0.6)
     assert (cfg.gamma_s, cfg.gamma_o, cfg.gamma_c, cfg.alpha_mps, cfg.dt_s) == (2.0, 2.0, 2.0, 0.5, 0.033)
     assert cfg.eps_split == (0.475, 0.05, 0.475)
-    assert cfg.conn_split == "optimal"
+    assert cfg.conn_split == "fixed"
 
 
 def test_config_is_frozen() -> None:

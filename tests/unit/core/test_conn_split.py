@@ -290,6 +290,6 @@ def test_bad_conn_split_settings_are_rejected_and_named(table: dict[str, object]
         ControlConfig.from_mapping(table)
 
 
-def test_conn_split_is_read_from_a_table_and_defaults_to_optimal() -> None:
-    assert ControlConfig.from_mapping({"conn_split": "fixed"}).conn_split == "fixed"
-    assert ControlConfig().conn_split == "optimal"  # the measured default (docs/algorithms.md)
+def test_conn_split_is_read_from_a_table_and_defaults_to_fixed() -> None:
+    assert ControlConfig.from_mapping({"conn_split": "optimal"}).conn_split == "optimal"
+    assert ControlConfig().conn_split == "fixed"  # the measured default (docs/algorithms.md)

@@ -20,10 +20,10 @@ SMALL = ["run", "--transport", "memory", "--robots", "8", "--steps", "2", "--qui
 
 
 @pytest.mark.parametrize(("argv", "method", "conn_split"), [
-    (["--method", "mccst"], "mccst", "optimal"),
-    (["--method", "mccst", "--control", "mccst_uncertain_safety=true"], "mccst-uncertain", "optimal"),
-    (["--method", "mccst-uncertain"], "mccst-uncertain", "optimal"),
-    (["--method", "central-lct", "--control", 'conn_split="fixed"'], "central-lct", "fixed"),
+    (["--method", "mccst"], "mccst", "fixed"),
+    (["--method", "mccst", "--control", "mccst_uncertain_safety=true"], "mccst-uncertain", "fixed"),
+    (["--method", "mccst-uncertain"], "mccst-uncertain", "fixed"),
+    (["--method", "central-lct", "--control", 'conn_split="optimal"'], "central-lct", "optimal"),
 ])
 def test_summary_names_the_variant_that_ran(tmp_path: Path, argv: list[str], method: str, conn_split: str) -> None:
     out = tmp_path / "run"
@@ -43,15 +43,15 @@ def test_a_scenario_table_sets_conn_split(tmp_path: Path) -> None:
     text = (REPO / "deploy" / "scenarios" / "paper48.toml").read_text()
     assert "\n[control]\n" in text
     path = tmp_path / "opt48.toml"
-    path.write_text(text.replace("\n[control]\n", '\n[control]\nconn_split = "fixed"\n'))
-    assert load(RunOptions(scenario=str(path))).cfg.conn_split == "fixed"
-    assert load(RunOptions()).cfg.conn_split == "optimal"
+    path.write_text(text.replace("\n[control]\n", '\n[control]\nconn_split = "optimal"\n'))
+    assert load(RunOptions(scenario=str(path))).cfg.conn_split == "optimal"
+    assert load(RunOptions()).cfg.conn_split == "fixed"
 
 
 @pytest.mark.parametrize(("argv", "field"), [
     (["--control", 'conn_split="best"'], "conn_split"),
     (["--control", "conn_split=2"], "conn_split"),
-    (["--control", "eps_split=[0.5, 0.3, 0.2]"], "eps_split"),
+    (["--control", 'conn_split="optimal"', "--control", "eps_split=[0.5, 0.3, 0.2]"], "eps_split"),
     (["--method", "mccst-certain"], "--method"),
 ])
 def test_bad_variant_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
