@@ -16,7 +16,7 @@ One control step runs through four phases:
    step has answered. Graph neighbours = heard robots with measured distance <= R_c.
 2. ``tree``: flooding rounds of :mod:`dmst` until this robot and all its neighbours are complete, or the
    round budget is spent; the handshake picks the enforced incident edges (previous tree on fallback).
-   With ``cfg.tree_overlap`` (the default) only the first round runs here (it tells the robot which
+   With ``cfg.tree_overlap`` only the first round runs here (it tells the robot which
    neighbours heard it); the rest ride in the C-ADMM packets.
 3. ``admm``: C-ADMM (:mod:`admm`) over the robot's pair rows (S-LIN with every mutual neighbour, C-BOX with
    enforced tree partners, O-LIN, 8-gon); a neighbour that does not list us back is handled by the

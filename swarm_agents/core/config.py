@@ -116,8 +116,9 @@ class ControlConfig:
     tree_round_budget: int = 60
     # run the tree agreement inside the C-ADMM rounds (its messages ride in the C-ADMM packets): C-ADMM starts
     # after the first tree round on the rows of the previous tree and switches to the agreed tree's rows when the
-    # agreement ends (agent.py, docs/algorithms.md "Tree and C-ADMM in the same rounds"). False: the tree first
-    tree_overlap: bool = True
+    # agreement ends (agent.py, docs/algorithms.md "Tree and C-ADMM in the same rounds"). False (default): the tree
+    # first. Off by default: it saves 8 rounds a step but more robots answer uncertified (measured, docs)
+    tree_overlap: bool = False
     # with tree_overlap: C-ADMM iterations a robot runs at least after its rows changed, whatever the budget K (the
     # changed connectivity rows start at the half split and need them; docs/algorithms.md; measured)
     admm_after_rebase: int = 0

@@ -1,8 +1,9 @@
 """C-ADMM at the production settings against the central QP of the same state, step by step and robot by robot.
 
 paper48 seed 0, dec-lct with every default (K = 40, rho, over-relaxation, online warm starts, the split ledger's
-certified answer, the tree agreement inside the C-ADMM rounds, the fixed C-BOX split), in memory on a perfect
-channel, 60 steps. For each recorded step the central problem is
+certified answer, the tree first, the fixed C-BOX split), in memory on a perfect channel, 60 steps. (With the
+tree inside the C-ADMM rounds, ``tree_overlap = true``, the same run passed too, at commit db8d85f.)
+For each recorded step the central problem is
 rebuilt from what the robots reported (their estimates, the step's radio, the recorded tree:
 swarm_agents/runtime/rowcheck.py) and solved by CentralQp (OSQP on the whole swarm), the independent reference.
 
