@@ -202,6 +202,8 @@ def fixed_cases(kind: str, rid: int, done_step: int) -> Iterator[bytes]:
     other = (rid + 1) % N_ROBOTS
     floats = {"obs": "x_hat", "beacon": "u_nom", "tree": "records", "admm": "own", "cmd": "u"}.get(kind)
     for bad in (math.nan, math.inf, -math.inf):
+        if kind == "tree" and bad == math.inf:
+            continue  # a record weight of +inf is valid: an edge the tree may not use (line of sight)
         obj = dict(good)
         if kind == "tree":
             obj["records"] = [{**good["records"][0], "weights": [bad]}]
