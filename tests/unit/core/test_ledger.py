@@ -76,6 +76,19 @@ def local_rows(rows: RowSet, rid: int) -> NDArray[np.int64]:
     return sel[np.argsort(partner, kind="stable")]
 
 
+def assert_between_central_optima(cfg: ControlConfig, rows: RowSet, u_nom: F, u: F) -> None:
+    """``u`` satisfies every untightened row and its cost lies between the central optimum of ``rows`` and the
+    optimum of the rows tightened by delta (both by CentralQp)."""
+    pair, single = rows.residuals(u)
+    assert pair.min() >= -1e-9 and single.min(initial=0.0) >= -1e-9
+    qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
+    star = qp.solve(rows, u_nom)
+    tight = qp.solve(dataclasses.replace(rows, b=rows.b - cfg.admm_delta_mps), u_nom)
+    assert star.status == "optimal" and tight.status == "optimal"
+    cost = float(((u - u_nom) ** 2).sum())
+    assert float(((star.u - u_nom) ** 2).sum()) - 1e-7 <= cost <= float(((tight.u - u_nom) ** 2).sum()) + 1e-5
+
+
 def lossy(p: float, seed: int):  # type: ignore[no-untyped-def]
     def drop(s: int, r: int, k: int) -> bool:
         return p > 0 and bool(np.random.default_rng([seed, s, r, k]).random() < p)
@@ -178,14 +191,7 @@ def test_certified_answer_converges_to_the_anchored_answer(seed: int) -> None:
     assert all(r.applied == "certified" for r in res.results)
     assert all(r.applied == "anchored" for r in anch.results)
     assert np.abs(res.u - anch.u).max() <= 1e-3
-    pair, single = rows.residuals(res.u)
-    assert pair.min() >= -1e-9 and single.min(initial=0.0) >= -1e-9
-    qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
-    star = qp.solve(rows, u_nom)
-    tight = qp.solve(dataclasses.replace(rows, b=rows.b - cfg.admm_delta_mps), u_nom)
-    assert star.status == "optimal" and tight.status == "optimal"
-    cost = float(((res.u - u_nom) ** 2).sum())
-    assert float(((star.u - u_nom) ** 2).sum()) - 1e-7 <= cost <= float(((tight.u - u_nom) ** 2).sum()) + 1e-5
+    assert_between_central_optima(cfg, rows, u_nom, res.u)
 
 
 # ------------------------------------------------------------------------------------------ the ledger alone
@@ -318,14 +324,7 @@ def test_after_a_switch_of_rows_the_answer_converges_to_the_new_central_optimum(
 
     res = run_sync(cfg, old, u_nom, max_iter=200, observer=observe)  # type: ignore[arg-type]
     assert all(r.applied == "certified" for r in res.results)
-    pair, single = new.residuals(res.u)
-    assert pair.min() >= -1e-9 and single.min(initial=0.0) >= -1e-9
-    qp = CentralQp(cfg.alpha_mps, cfg.slack_weight)
-    star = qp.solve(new, u_nom)
-    tight = qp.solve(dataclasses.replace(new, b=new.b - cfg.admm_delta_mps), u_nom)
-    assert star.status == "optimal" and tight.status == "optimal"
-    cost = float(((res.u - u_nom) ** 2).sum())
-    assert float(((star.u - u_nom) ** 2).sum()) - 1e-7 <= cost <= float(((tight.u - u_nom) ** 2).sum()) + 1e-5
+    assert_between_central_optima(cfg, new, u_nom, res.u)
 
 
 def test_a_rebased_ledger_keeps_the_split_of_every_unchanged_row() -> None:
