@@ -378,6 +378,17 @@ def claims_table(rows: Sequence[ClaimRow], seeds: int) -> str:
     return "\n".join(lines)
 
 
+def compact_table(rows: Sequence[ClaimRow], seeds: int) -> str:
+    """Markdown for the project README: claim, ours and verdict only (``claims_table`` has the metric and
+    the rule)."""
+    ours = f"ours (mean ± sd over {seeds} seeds)" if seeds > 1 else "ours (1 seed)"
+    lines = [f"| | paper's claim (§IV) | {ours} | verdict |", "|---|---|---|---|"]
+    for r in rows:
+        verdict = f"**{r.verdict}**" if r.verdict == HOLDS else r.verdict
+        lines.append(f"| {_md(r.key)} | {_md(r.claim)} | {_md(r.ours)} | {verdict} |")
+    return "\n".join(lines)
+
+
 SUMMARY_COLUMNS = ("collisions", "steps_negative_margin", "min_safety_margin", "disconnected_steps_global",
                    "disconnected_steps_subgroup", "min_lambda2", "min_lambda2_subgroup", "final_task_distance",
                    "mean_perturbation", "infeasible_steps", "wall_s")

@@ -172,3 +172,27 @@ def test_reproduce_short_paper48(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert not (out / "fig2_paper48_step0000.png").exists()
     png_ok(out / f"fig2_paper48_step{STEPS - 1:04d}.png")
     assert tables((out / "README.md").read_text(), "paper48") == (claims, labels)
+
+    # the project README's block: one current version between the markers, the same claims and verdicts
+    from swarm_agents.runtime import reproduce as rp
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nabove\n\n{rp.BEGIN}\nstale\n{rp.END}\n\nbelow\n", encoding="utf-8")
+    opts = rp.Options(scenarios=("paper48",), seeds=1, steps=STEPS, out=out, runs=runs,
+                      snapshot_steps=(STEPS - 1,), progress=False, readme=readme)
+    for _ in range(2):  # regenerated, not appended
+        rp.reproduce(opts)
+        doc = readme.read_text(encoding="utf-8")
+        assert doc.startswith("# title\n\nabove\n\n") and doc.endswith(f"{rp.END}\n\nbelow\n")
+        assert doc.count(rp.BEGIN) == doc.count(rp.END) == 1 and "stale" not in doc
+        inner = doc.split(rp.BEGIN)[1].split(rp.END)[0]
+        rows = {c[0]: c for c in ([x.strip() for x in re.split(r"(?<!\\)\|", ln.strip())[1:-1]]
+                                  for ln in inner.splitlines() if ln.startswith("| ") and not ln.startswith("| |"))}
+        assert list(rows) == list(claims)
+        for key, cells in rows.items():
+            assert cells[1] == claims[key][1] and cells[2] == claims[key][3] and cells[3] == claims[key][5]
+    readme.write_text("no markers\n", encoding="utf-8")
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    with pytest.raises(rp.ReproduceError, match="needs the lines"):
+        rp.reproduce(opts)
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before  # refused before anything ran
