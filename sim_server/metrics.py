@@ -1,4 +1,4 @@
-"""Per-step metrics of ALGORITHMS.md 8.5, computed by the sim from TRUE positions (the oracle).
+"""Per-step metrics (docs/algorithms.md, "Metrics"), computed by the sim from TRUE positions (the oracle).
 
 * safety margin = min(robot margin, obstacle margin), with
   robot margin = min_{i<j} ||x_i - x_j|| - R_s and obstacle margin = min_{i,o} ||x_i - x_o|| - R_o
@@ -156,7 +156,7 @@ def evaluate(spec: MetricSpec, step: int, positions: NDArray[np.float64], target
              u: NDArray[np.float64], u_nominal: NDArray[np.float64],
              live: NDArray[np.bool_] | None = None) -> StepMetrics:
     """All metrics of one step from true positions (N, 2), targets c_i (N, 2), applied u and nominal
-    u_nom (N, 2), and an optional live mask (N,) (ALGORITHMS.md 8.5; see the module docstring)."""
+    u_nom (N, 2), and an optional live mask (N,) (docs/algorithms.md, "Metrics"; see the module docstring)."""
     x = np.asarray(positions, dtype=np.float64)
     n = x.shape[0]
     for name, a in (("targets", targets), ("u", u), ("u_nominal", u_nominal)):

@@ -6,8 +6,8 @@ once at the edge into frozen dataclasses that validate themselves at constructio
 one-line ``ScenarioError`` of the form ``<file>: <field>: <what is wrong and what to do>``.
 
 Also here, because they are facts of the scenario rather than of the simulation: the initial grid, the
-sector assignment of robots to subgroups and within-group ranks (ALGORITHMS.md 8.2 and 9a), the task
-targets c_i(t) (8.1) and the check that the initial graph and every subgroup are connected.
+sector assignment of robots to subgroups and within-group ranks, the task targets c_i(t) (docs/algorithms.md,
+"The experiment") and the check that the initial graph and every subgroup are connected.
 
 Kept out: the ``[control]`` table is passed through untouched (the robot side parses it), and nothing
 here draws random numbers or knows about time, processes or transports.
@@ -122,7 +122,8 @@ class InitSpec:
 
 @dataclass(frozen=True)
 class GroupSpec:
-    """One subgroup and its task (ALGORITHMS.md 8.1): ``rendezvous`` at ``center`` or ``circle`` around it."""
+    """One subgroup and its task (docs/algorithms.md, "The experiment"): ``rendezvous`` at ``center`` or ``circle``
+    around it."""
 
     name: str
     size: int
@@ -425,7 +426,7 @@ def within_group_index(scenario: Scenario) -> NDArray[np.int64]:
 
 
 def targets(scenario: Scenario, step: int) -> NDArray[np.float64]:
-    """Task targets c_i(t) at integer step t, shape (N, 2) (ALGORITHMS.md 8.1).
+    """Task targets c_i(t) at integer step t, shape (N, 2) (docs/algorithms.md, "The experiment").
 
     rendezvous: c_i = x_m^task; circle: c_i = x_m^task + r_m (cos phi, sin phi) with
     phi = 2 pi i / N_m + 2 pi t / (P N_m), i the within-group index and P = period_steps_per_robot.

@@ -286,9 +286,9 @@ class NodeRecord:
 
 @dataclass(frozen=True, eq=False)
 class TreeMsg(Message):
-    """agent -> neighbours: Dec-LCT protocol round ``round`` of step k (ALGORITHMS.md sections 5, 7): the
-    records the sender relays, the edges it adopted, whether its view is complete, and the nodes whose
-    records it has (``have``)."""
+    """agent -> neighbours: Dec-LCT protocol round ``round`` of step k: the records the sender relays, the edges
+    it adopted, whether its view is complete, and the nodes whose records it has (``have``) (docs/algorithms.md,
+    "Dec-LCT tree agreement")."""
 
     TYPE: ClassVar[str] = "tree"
     rid: int
@@ -362,7 +362,7 @@ def _fast_record(r: object) -> NodeRecord | None:
 
 @dataclass(frozen=True, eq=False)
 class AdmmMsg(Message):
-    """agent -> neighbours: C-ADMM iteration ``iteration`` of step k (ALGORITHMS.md section 6).
+    """agent -> neighbours: C-ADMM iteration ``iteration`` of step k (docs/algorithms.md, "C-ADMM").
 
     ``own`` is this robot's value for itself; ``copies[j]`` its value for neighbour j; ``aux[j]`` an optional
     second value per neighbour (duals; may be empty); ``streak`` the consecutive converged iterations;

@@ -1,4 +1,5 @@
-"""C-ADMM for the coupled CBF-QP: one robot's sans-IO state machine and a synchronous harness (ALGORITHMS.md 6).
+"""C-ADMM for the coupled CBF-QP: one robot's sans-IO state machine and a synchronous harness (docs/algorithms.md,
+"C-ADMM"; section numbers below: "Section numbers in the code").
 
 Theory of operation
 -------------------

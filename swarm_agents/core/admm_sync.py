@@ -1,4 +1,5 @@
-"""Synchronous harness for C-ADMM: all robots' :class:`AdmmAgent` driven in lock-step (ALGORITHMS.md 6).
+"""Synchronous harness for C-ADMM: all robots' :class:`AdmmAgent` driven in lock-step (docs/algorithms.md,
+"C-ADMM").
 
 The tests' and benchmarks' model of the runtime: it calls only the public agent API (``start``,
 ``on_round``, ``result``), with optional dropped packets and delivery permutations. Kept out: clocks and

@@ -1,4 +1,5 @@
-"""The plain data C-ADMM's agents exchange and return (ALGORITHMS.md 6): packets, results, warm starts.
+"""The plain data C-ADMM's agents exchange and return (docs/algorithms.md, "C-ADMM"): packets, results, warm
+starts.
 
 Split out of :mod:`admm` (which re-exports every name) so that the state machine reads on its own. Kept out:
 the iteration (:mod:`admm`), the wire mapping (:mod:`swarm_agents.runtime.wire`).

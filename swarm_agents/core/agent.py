@@ -1,4 +1,6 @@
-"""AgentCore: one robot's whole per-step logic as a pure, sans-IO state machine (ALGORITHMS.md 7).
+"""AgentCore: one robot's whole per-step logic as a pure, sans-IO state machine.
+
+docs/algorithms.md, "One robot's step".
 
 Theory of operation. The shell feeds events to :meth:`AgentCore.handle`, which returns effects
 (:class:`Publish` of a message, :class:`CommandOut`, and the next deadline :class:`WakeAt`). The events are

@@ -1,4 +1,5 @@
-"""Constraint rows: probabilistic safety, obstacle and connectivity barriers (ALGORITHMS.md section 3).
+"""Constraint rows: probabilistic safety, obstacle and connectivity barriers (docs/algorithms.md, "Safety rows" to
+"The control bound and the slack fallback"; section numbers below: "Section numbers in the code").
 
 Every function is vectorised over m pairs (or m robot-obstacle pairs) and uses only elementwise
 arithmetic, so building one pair alone or inside a batch gives bit-identical floats: both endpoints of an

@@ -1,7 +1,7 @@
 """The central planner: the same rows, tree and QP as the agents, solved for all robots at once.
 
 This is the reference the decentralised agents are graded against (``central-lct``) and the home of the
-baselines of ALGORITHMS.md 8.4 (``mccst``, ``fixed-lct``, ``fixed-graph``, ``nominal``). Pure: it takes
+baselines (docs/algorithms.md, "Methods": ``mccst``, ``fixed-lct``, ``fixed-graph``, ``nominal``). Pure: it takes
 estimates and radio links, returns commands and diagnostics. Its graph follows ``ControlConfig.graph``
 (docs/algorithms.md, "The communication graph"); edges blocked from sight are in the graph (safety rows) but
 not eligible for the tree ("Line of sight").

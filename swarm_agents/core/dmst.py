@@ -1,4 +1,5 @@
-"""Dec-LCT tree agreement: flooding of node records plus local lexicographic Kruskal (ALGORITHMS.md 5).
+"""Dec-LCT tree agreement: flooding of node records plus local lexicographic Kruskal (docs/algorithms.md,
+"Dec-LCT tree agreement").
 
 Theory of operation. Every robot starts a control step knowing its own *node record*: its id, its
 subgroup, the neighbours it heard this step (measured distance <= R_c) and the edge weight w_ij of each

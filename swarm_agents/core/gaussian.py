@@ -1,6 +1,6 @@
 """Quantiles: the standard normal inverse CDF z(p) and the trapezoid inverse CDF of bounded PrSBC.
 
-ALGORITHMS.md section 0 (z) and section 2.1 (trapezoid). Pure functions of floats.
+docs/algorithms.md, "Quantiles". Pure functions of floats.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ def z(p: float) -> float:
 
 
 def trapezoid_inv(p: float, a: float, c: float) -> float:
-    """Inverse CDF of the difference of U[-a, a] and U[-c, c] noise (section 2.1)."""
+    """Inverse CDF of the difference of U[-a, a] and U[-c, c] noise (docs/algorithms.md, "Quantiles")."""
     big, small = max(a, c), min(a, c)
     if big == 0.0:
         return 0.0

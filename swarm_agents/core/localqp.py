@@ -1,6 +1,7 @@
 """One robot's share of the coupled QP, and the small QP solver C-ADMM calls every iteration.
 
-What is here (ALGORITHMS.md 3.5, 3.7, 6.2, 6.6, 6.7):
+What is here (docs/algorithms.md, "Splitting a pair row", "The control bound and the slack fallback",
+"C-ADMM"; section numbers below: "Section numbers in the code"):
 
 - :class:`LocalProblem`: the rows one robot holds for one control step, re-oriented so that the robot's own
   coefficient comes first, grouped by partner, plus its single-robot (obstacle) rows.

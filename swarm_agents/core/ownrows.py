@@ -1,4 +1,5 @@
-"""Safety rows a robot holds on its own control alone (ALGORITHMS.md 3.5), for neighbours it cannot couple with.
+"""Safety rows a robot holds on its own control alone, for neighbours it cannot couple with (docs/algorithms.md,
+"Rows on a robot's own control").
 
 C-ADMM couples a robot with a neighbour through a pair row on both controls, which needs both to have heard
 each other this step. Where that fails the robot takes a share ``theta`` of the pair row on its own control:

@@ -1,4 +1,6 @@
-"""The per-step problem: which pairs are coupled, their rows, the edge weights (ALGORITHMS.md 1, 4.2, 6.1).
+"""The per-step problem: which pairs are coupled, their rows, the edge weights.
+
+docs/algorithms.md, "The per-step problem" and "Edge weights".
 
 Shared by the central planner (all robots at once) and by each agent (its own pairs only). Pair data are
 always evaluated in canonical order (i < j) with the elementwise row builders of :mod:`barrier`, so an

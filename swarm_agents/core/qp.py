@@ -1,4 +1,5 @@
-"""The centralised QP of ALGORITHMS.md 6.1 and its soft-slack fallback (3.7), solved with OSQP.
+"""The centralised QP and its soft-slack fallback, solved with OSQP (docs/algorithms.md, "The per-step problem",
+"The control bound and the slack fallback").
 
     min sum_i |u_i - u_nom_i|^2   s.t.  pair rows, obstacle rows, 8-gon bound on every u_i
 

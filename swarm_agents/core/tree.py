@@ -1,4 +1,4 @@
-"""The subgroup-constrained least-constraining spanning tree (ALGORITHMS.md section 4.3).
+"""The subgroup-constrained least-constraining spanning tree (docs/algorithms.md, "The least-constraining tree").
 
 Lexicographic Kruskal on the key (1[g(i) != g(j)], w_ij, i, j): intra-subgroup edges first, then the
 lightest edges joining subgroups. The keys are distinct, so the tree is unique; every distributed

@@ -1,4 +1,6 @@
-"""Slow, independent reference implementations of the row formulas of ALGORITHMS.md (sections 3, 4.2, 8.4).
+"""Slow, independent reference implementations of the row formulas of docs/algorithms.md (from "Safety rows"
+to "The control bound and the slack fallback", and "Edge weights"; for the section numbers below see
+"Section numbers in the code").
 
 Written from the specification only, one pair at a time with plain numpy linear algebra and
 ``scipy.stats.norm.ppf`` for quantiles; nothing here imports :mod:`swarm_agents.core`. The tests compare

@@ -1,4 +1,4 @@
-"""C-ADMM (ALGORITHMS.md 6, 9 items 8-9): both variants against the centralised QP, the anchored split, the
+"""C-ADMM (docs/algorithms.md, "C-ADMM"): both variants against the centralised QP, the anchored split, the
 infeasible 3-cycle, delivery-order invariance, dropped and silent partners, and the local QP backends.
 
 The reference is always independent of the code under test: :class:`CentralQp` (OSQP on the whole swarm),

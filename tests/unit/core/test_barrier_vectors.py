@@ -1,5 +1,6 @@
-"""Row builders of ALGORITHMS.md sections 3.1-3.5, 3.7, 4.2 and 8.4 against the spec's numeric test vectors
-and the independent per-pair references of :mod:`._reference`."""
+"""Row builders (docs/algorithms.md, "Safety rows" to "The control bound and the slack fallback", "Edge weights")
+against the numeric vectors of docs/algorithms.md, "Test vectors", and the independent per-pair references of
+:mod:`._reference`. Section numbers below: docs/algorithms.md, "Section numbers in the code"."""
 
 from __future__ import annotations
 

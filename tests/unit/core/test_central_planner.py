@@ -1,4 +1,5 @@
-"""CentralPlanner per method (ALGORITHMS.md 4.3, 4.4, 6.1, 8.4) against independently rebuilt trees and rows."""
+"""CentralPlanner per method against independently rebuilt trees and rows (docs/algorithms.md, "Methods",
+"The least-constraining tree", "The per-step problem")."""
 
 from __future__ import annotations
 

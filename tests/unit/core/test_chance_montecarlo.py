@@ -1,4 +1,5 @@
-"""Monte-Carlo check of the chance constraints, protocol of ALGORITHMS.md section 3.6 (and 0.1).
+"""Monte-Carlo check of the chance constraints (docs/algorithms.md, "The Monte-Carlo check", and the meaning of a
+chance constraint in "Notation and conventions").
 
 For every feasible u of a certified row set, the posterior probability that the true-state CBF condition
 holds must be at least sigma. The test draws measured positions, builds the rows with the core, picks

@@ -1,4 +1,4 @@
-"""Quantiles of ALGORITHMS.md section 0 (z) and 2.1 (trapezoid inverse CDF), against independent references."""
+"""Quantiles (docs/algorithms.md, "Quantiles": z and the trapezoid inverse CDF), against independent references."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""CentralQp (ALGORITHMS.md 6.1, 3.7) against an exact dense active-set solve (daqp) and a KKT check of our own."""
+"""CentralQp (docs/algorithms.md, "The per-step problem", "The control bound and the slack fallback") against an
+exact dense active-set solve (daqp) and a KKT check of our own."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Lexicographic Kruskal (ALGORITHMS.md 4.3) against brute-force enumeration of subgroup-feasible spanning trees."""
+"""Lexicographic Kruskal (docs/algorithms.md, "The least-constraining tree") against brute-force enumeration of
+subgroup-feasible spanning trees."""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Scenario loading, validation, overrides, the sector assignment and task targets (ALGORITHMS.md 8, 9a)."""
+"""Scenario loading, validation, overrides, the sector assignment and task targets.
+
+docs/algorithms.md, "The experiment".
+"""
 
 from __future__ import annotations
 
