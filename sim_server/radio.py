@@ -1,10 +1,10 @@
 """The radio model: which robots are within communication range of each other, from true positions.
 
-A link (i, j), i < j, exists when 0 < ||x_i - x_j|| <= R_c (ARCHITECTURE.md 4, "Radio model") and, with line of
-sight on (scenario ``radio.los = true``), no obstacle disc blocks the TRUE segment between the two robots:
-blocked means the segment passes strictly closer than the obstacle radius to a centre (a tangent segment, or an
-endpoint on the circle, is not blocked; an endpoint inside the disc is). Each remaining link may be dropped
-independently with a per-step loss probability drawn from a caller-supplied generator.
+A link (i, j), i < j, exists when 0 < ||x_i - x_j|| <= R_c (docs/wire.md, "radio"; docs/architecture.md, "The
+channel") and, with line of sight on (scenario ``radio.los = true``), no obstacle disc blocks the TRUE segment
+between the two robots: blocked means the segment passes strictly closer than the obstacle radius to a centre (a
+tangent segment, or an endpoint on the circle, is not blocked; an endpoint inside the disc is). Each remaining
+link may be dropped independently with a per-step loss probability drawn from a caller-supplied generator.
 ``pairs_within`` is the one place where the sim measures pairwise distances, so the radio, the metrics
 and the initial-connectivity check agree on ties exactly: the distance is ``numpy.hypot(dx, dy)`` and a
 pair at exactly the threshold is in range.

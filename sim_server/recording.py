@@ -1,4 +1,5 @@
-"""The run recording ``recording.mcap`` (ARCHITECTURE.md 6): a crash-safe writer and a tolerant reader.
+"""The run recording ``recording.mcap`` (docs/outputs.md, "recording.mcap"): a crash-safe writer and a tolerant
+reader.
 
 Theory of operation. ``McapRecorder`` writes an *unchunked* MCAP file: every record goes to the file as it is
 made, and after each step the file object is flushed (and, with ``fsync=True``, synced to the disk). A run

@@ -1,4 +1,5 @@
-"""The run directory: ``metrics.csv`` row by row, ``summary.json`` and ``run.json`` (ARCHITECTURE.md 6).
+"""The run directory: ``metrics.csv`` row by row, ``summary.json`` and ``run.json`` (docs/outputs.md, "The run
+directory", where every column and key is described).
 
 ``RunDirWriter`` appends one CSV row per step and flushes it, so a killed run keeps every finished step.
 ``summarize`` is the pure reduction of the per-step metrics and the runner's per-step extras into the

@@ -8,15 +8,15 @@ recording. With ``realtime_hz`` the step runs on a wall-clock period instead and
 Commands are validated (sender id in the key equals the payload, the step is the current one); anything
 else is counted per reason and dropped. Kept out: any robot-side math (the sim is the oracle).
 
-Failures (ARCHITECTURE.md 5). Given the robots' liveliness subscription (``alive_sub``, ``<ns>/alive/*``), the
-server keeps the set of robots whose token is up. At every step boundary a live robot whose token is gone is
-frozen in the World (a static body, out of the ``alive`` tuple, the radio links and the live-robot metrics)
-and a frozen robot whose token is back (a restarted agent) is unfrozen: it gets observations again and moves
-from where it stopped. Both are logged in ``SimStats.robot_events`` with the first step they affect. A death
-scheduled with :meth:`kill_at` (``--kill``) is applied at its step boundary; with liveliness the step waits
-for the token to go first. While a step collects commands, a robot whose token goes away is no longer waited
-for (and not counted missing); a robot that is up but silent (a hung process: Zenoh keeps its token until the
-lease expires) is waited for until the step deadline and counted missing, as before.
+Failures (docs/architecture.md, "Failures"). Given the robots' liveliness subscription (``alive_sub``,
+``<ns>/alive/*``), the server keeps the set of robots whose token is up. At every step boundary a live robot
+whose token is gone is frozen in the World (a static body, out of the ``alive`` tuple, the radio links and the
+live-robot metrics) and a frozen robot whose token is back (a restarted agent) is unfrozen: it gets observations
+again and moves from where it stopped. Both are logged in ``SimStats.robot_events`` with the first step they
+affect. A death scheduled with :meth:`kill_at` (``--kill``) is applied at its step boundary; with liveliness the
+step waits for the token to go first. While a step collects commands, a robot whose token goes away is no longer
+waited for (and not counted missing); a robot that is up but silent (a hung process: Zenoh keeps its token until
+the lease expires) is waited for until the step deadline and counted missing, as before.
 """
 
 from __future__ import annotations

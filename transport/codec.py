@@ -1,7 +1,8 @@
 """msgpack codec for the wire messages: ``encode(msg) -> bytes`` and a validating ``decode``.
 
-Wire form: one msgpack map ``{"type": <tag>, "v": 3, <field>: <value>, ...}`` (see ``messages`` for the field
-representation). Floats are packed as float64, so a decoded message is bit-identical to the encoded one.
+Wire form: one msgpack map ``{"type": <tag>, "v": 4, <field>: <value>, ...}`` (see ``messages`` for the field
+representation; docs/wire.md, "Encoding"). Floats are packed as float64, so a decoded message is bit-identical
+to the encoded one.
 
 ``decode`` is the receive-side gate: whatever the bytes, it returns a valid message or raises
 ``DecodeError(reason)`` with ``reason`` in ``messages.REASONS``; it never raises anything else. Checks, in

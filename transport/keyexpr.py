@@ -1,4 +1,4 @@
-"""Key expressions of the wire contract (ARCHITECTURE.md section 3) and a pure matcher.
+"""Key expressions of the wire contract (docs/wire.md, "Keys") and a pure matcher.
 
 This is the only module that spells keys. Every key lives under a run namespace ``<ns>`` (for example
 ``swarm/run-1a2b3c4d``), so two runs on one machine never hear each other::

@@ -1,4 +1,4 @@
-"""Wire messages (the shared wire contract of ARCHITECTURE.md section 3), validated at construction.
+"""Wire messages (the wire contract: docs/wire.md, "Messages"), validated at construction.
 
 Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (4). Construction
 validates types, shapes, finiteness and ranges and raises ``InvalidMessage(reason)`` ("we did something
@@ -122,7 +122,7 @@ class Message:
 
     TYPE: ClassVar[str]
     VERSION: ClassVar[int] = 4
-    """Wire version 2: ``obs`` lost ``alive``, ``links`` became ``radio``, ``pose`` is new."""
+    """The wire version every message carries as ``v`` (what changed in each: docs/wire.md, "Versions")."""
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):

@@ -36,7 +36,7 @@ class RunDirError(ValueError):
 
 @dataclass(frozen=True)
 class RunInfo:
-    """The join facts of ``run.json`` (ARCHITECTURE.md 6)."""
+    """The join facts of ``run.json`` (docs/outputs.md, "run.json")."""
 
     path: Path
     namespace: str

@@ -1,4 +1,4 @@
-"""Run-time fault control over ``<ns>/ctl/faults`` (ARCHITECTURE.md 5).
+"""Run-time fault control over ``<ns>/ctl/faults`` (docs/wire.md, "Run control").
 
 Agents follow the topic: every valid ``Control(kind="faults")`` replaces the plan of their fault layer
 (the agent host's channel, :mod:`swarm_agents.runtime.channel`) for the copies they receive from then on;

@@ -15,9 +15,9 @@ instead. The sim process waits for every robot's liveliness token, writes ``run.
 stderr (inherited), records ``metrics.csv`` / ``recording.mcap`` per step, tells the agents to stop, and
 writes ``summary.json``; the launcher returns that summary. Children's output goes to ``<out>/logs/``.
 
-Process faults (``--kill ID@STEP``, ``--pause ID@START-END``; ARCHITECTURE.md 5): the launcher follows the
-sim's progress by counting the rows of ``<out>/metrics.csv`` (the sim appends and flushes one per finished
-step; polled every 0.1 s once ``run.json`` says the swarm is up). When the sim reaches step STEP (STEP rows
+Process faults (``--kill ID@STEP``, ``--pause ID@START-END``; docs/architecture.md, "Failures"): the launcher
+follows the sim's progress by counting the rows of ``<out>/metrics.csv`` (the sim appends and flushes one per
+finished step; polled every 0.1 s once ``run.json`` says the swarm is up). When the sim reaches step STEP (STEP rows
 recorded) it sends SIGKILL to the process group of the agent process holding robot ID; the sim, told the
 schedule (``scheduled_deaths`` in ``--run-info``), starts step STEP only once that robot's liveliness token is
 gone, so a kill lands between two steps in every run. A pause is SIGSTOP at START and SIGCONT at END (and in

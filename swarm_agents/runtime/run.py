@@ -1,4 +1,4 @@
-"""One run end to end: scenario + method -> run directory (ARCHITECTURE.md 6).
+"""One run end to end: scenario + method -> run directory (docs/outputs.md, "The run directory").
 
 ``run_memory`` puts the sim server and either the agents (``dec-lct``) or the central planner (every other
 method) on one in-memory bus in one process, on a virtual-time event loop (deterministic; delays cost no
@@ -36,6 +36,7 @@ from transport.droplog import merge_counts
 from transport.fault import FaultPlan, Partition
 from transport.keyexpr import fresh_namespace
 from transport.memory import MemoryBus, MemoryTransport
+from transport.messages import Message
 
 from .host import DROP_DIAG_PREFIX, AgentHost
 from .planner_node import PlannerNode
@@ -190,7 +191,8 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     for rid, step in p.opts.kills:
         sim.kill_at(step, rid)
     writer.write_run_json({"namespace": ns, "transport": "memory", "endpoints": [], "robot_ids": list(range(
-        len(p.groups))), "scenario": p.scenario.name, "method": p.opts.method, "seed": p.opts.seed})
+        len(p.groups))), "scenario": p.scenario.name, "method": p.opts.method, "seed": p.opts.seed,
+        "wire_version": Message.VERSION})
     hosts: list[AgentHost] = []
     planner: PlannerNode | None = None
     workers: list[asyncio.Task[None]] = []

@@ -136,7 +136,8 @@ async def _run(p: Prepared, zt: Transport, net: NetOptions, ns: str, up_s: float
     endpoints = list(dict.fromkeys(net.connect + net.listen))
     writer.write_run_json({"namespace": ns, "transport": "zenoh", "endpoints": endpoints,
                            "robot_ids": list(range(len(p.groups))), "scenario": p.scenario.name,
-                           "method": opts.method, "seed": opts.seed, "steps": p.steps,
+                           "method": opts.method, "seed": opts.seed, "wire_version": wire.Message.VERSION,
+                           "steps": p.steps,
                            "realtime_hz": opts.realtime_hz, "sim_pid": os.getpid(), **run_info})
 
     def on_step(rec: StepRecord) -> None:

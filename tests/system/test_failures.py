@@ -1,4 +1,4 @@
-"""Process faults over Zenoh (ARCHITECTURE.md 5): a killed agent, a hung agent, a restarted agent.
+"""Process faults over Zenoh (docs/architecture.md, "Failures"): a killed agent, a hung agent, a restarted agent.
 
 paper48 cut to 12 robots (4 subgroups of 3), Dec-LCT, one agent process per robot unless said otherwise:
 

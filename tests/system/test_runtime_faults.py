@@ -1,4 +1,4 @@
-"""Message faults on the real runtime, from the CLI and at run time (ARCHITECTURE.md 5).
+"""Message faults on the real runtime, from the CLI and at run time (docs/architecture.md, "Failures").
 
 - ``swarm run --partition 0,1,2,3|4,5,6,7@5-15`` over Zenoh (small8, 4 robots per process: the launcher keeps
   each process on one side): the run completes with every step recorded, the fault layer dropped messages,

@@ -1,4 +1,5 @@
-"""A dead robot is a static body: the others keep clear of where it stopped (ARCHITECTURE.md 5).
+"""A dead robot is a static body: the others keep clear of where it stopped (docs/architecture.md, "What a
+robot knows").
 
 Two robots; robot 1 stands between robot 0 and robot 0's target and dies after the first step (its
 liveliness token goes: ``PeerLost``). The sim would freeze it there; robot 0 only has robot 1's last beacon.

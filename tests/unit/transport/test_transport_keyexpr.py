@@ -1,4 +1,4 @@
-"""Key builders produce the keys of ARCHITECTURE.md section 3; ``matches`` agrees with Zenoh's own
+"""Key builders produce the keys of docs/wire.md, "Keys"; ``matches`` agrees with Zenoh's own
 key-expression intersection; parsing and namespaces."""
 
 from __future__ import annotations
