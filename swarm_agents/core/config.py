@@ -46,85 +46,272 @@ def _pos(name: str, v: float, *, zero_ok: bool = False) -> None:
 
 @dataclass(frozen=True)
 class ControlConfig:
-    """Parameters of ALGORITHMS.md sections 3-7 (defaults: section 8.2)."""
+    """The parameters of the per-step problem and of the algorithms that solve it (docs/algorithms.md,
+    "Notation" and "The per-step problem").
 
+    Built by ``swarm_agents.runtime.setup.control_config`` from the scenario's ``[control]`` table over the world
+    facts a robot is configured with (``dt_s``, ``r_comm_m``, ``obstacles``, ``los_radius_m``, ``actuation_cov``),
+    then ``swarm run --control KEY=VALUE``, ``--estimator`` and ``--sigma`` (``swarm_agents.runtime.run.load``).
+    Every field is documented where it is defined: meaning, unit, default, the range ``__post_init__`` enforces
+    and where it is read (modules named relative to ``swarm_agents``). Rows are written a_i^T u_i + a_j^T u_j + b
+    >= 0 (a single row: a^T u_i + b >= 0) on velocity commands u in m/s.
+    """
+
+    # ---------------------------------------------------------------- rows: confidence levels and decay rates
     sigma_s: float = 0.9
+    """Confidence level of every robot-robot safety row: each pair keeps its distance above ``r_safe_m`` with
+    probability >= sigma_s under the estimates' Gaussian errors (the rows use the quantile z(sigma_s)).
+    Unitless; default 0.9; strictly between 0 and 1. Read by ``core.problem.safety_rows`` (``barrier.slin``,
+    ``barrier.faithful_safety``); ``swarm run --sigma`` sets sigma_s, sigma_o and sigma_c at once.
+    docs/algorithms.md, "Row families"."""
+
     sigma_o: float = 0.9
+    """Confidence level of every robot-obstacle row (distance to an obstacle centre above ``r_obs_m``), as
+    ``sigma_s``. Unitless; default 0.9; strictly between 0 and 1. Read by ``core.problem.obstacle_rows``
+    (``barrier.olin``, ``barrier.faithful_obstacle``). docs/algorithms.md, "Row families"."""
+
     sigma_c: float = 0.9
+    """Confidence level of every enforced connectivity edge (distance below ``r_comm_m``); 1 - sigma_c is the
+    miss budget that ``eps_split`` divides. Unitless; default 0.9; strictly between 0 and 1. Read by
+    ``core.problem.conn_rows`` (``barrier.cbox``, ``barrier.cbox_composed``, ``barrier.faithful_connectivity``;
+    the deterministic C-DET rows ignore it). docs/algorithms.md, "Row families" and "Optimal composition"."""
+
     gamma_s: float = 2.0
+    """Decay rate of the safety barrier: the row's constant is gamma_s times the (confidence-tightened) distance
+    margin h, so the row asks dh/dt >= -gamma_s h (the margin may shrink at most exponentially at this rate).
+    1/s; default 2.0; > 0 and finite, and gamma_s * dt_s <= 1 (one discrete step then cannot carry the margin
+    past zero). Read by ``core.problem.safety_rows``. docs/algorithms.md, "Row families"."""
+
     gamma_o: float = 2.0
+    """Decay rate of the obstacle barrier, as ``gamma_s``. 1/s; default 2.0; > 0 and finite. Read by
+    ``core.problem.obstacle_rows``. docs/algorithms.md, "Row families"."""
+
     gamma_c: float = 2.0
+    """Decay rate of the connectivity barrier (on R_c^2 - |x_ij|^2, in m^2). 1/s; default 2.0; > 0 and finite.
+    Read by ``core.problem.conn_rows``. docs/algorithms.md, "Row families"."""
+
+    # ---------------------------------------------------------------- radii, control bound, nominal controller
     r_safe_m: float = 0.06
+    """R_s, the robot-robot distance a safety row keeps (centre to centre). m; default 0.06; > 0 and finite.
+    Read by ``core.problem.safety_rows``; the sim's collision threshold reads the same ``[control]`` key
+    (``sim_server.metrics.MetricSpec.from_scenario``). docs/algorithms.md, "Row families"."""
+
     r_obs_m: float = 0.23
+    """R_o, the distance to an obstacle centre an obstacle row keeps. m; default 0.23; > 0 and finite. Read by
+    ``core.problem.obstacle_rows``; the sim's obstacle-collision threshold reads the same ``[control]`` key
+    (``sim_server.metrics.MetricSpec.from_scenario``). docs/algorithms.md, "Row families"."""
+
     r_comm_m: float = 0.6
+    """R_c, the communication range: pairs measured within it are graph edges (safety pairs and tree candidates),
+    and a connectivity row keeps an enforced edge within it. m; default 0.6; > 0 and finite; set from the
+    scenario's ``radio.range_m`` (``runtime.setup.control_config``). Read by ``core.problem.candidate_edges``
+    (``core.central``, the benches, ``runtime.rowcheck``), ``core.problem.conn_rows`` and ``core.agent`` (which
+    lost or silent robots are near enough to keep clear of). docs/algorithms.md, "The communication graph"."""
+
     alpha_mps: float = 0.5
+    """Control bound: every command lies in the regular 8-gon inscribed in the disc |u| <= alpha_mps, and the
+    nominal control is saturated to alpha_mps cos(pi/8). m/s; default 0.5; > 0 and finite. Read by
+    ``core.problem.nominal_control``, ``core.qp.CentralQp``, ``core.admm`` (local QPs, ``core.ledger``) and
+    ``core.agent`` (alpha_mps * dt_s bounds how far a robot can move in a step). docs/algorithms.md, "Control
+    bound and slack fallback"."""
+
     gain: float = 1.0
+    """k of the nominal controller u_nom = sat(-k (x_hat - c)) towards the task target c. 1/s; default 1.0;
+    > 0 and finite. Read by ``core.problem.nominal_control``. docs/algorithms.md, "The per-step problem"."""
+
     dt_s: float = 0.033
+    """The control period. s; default 0.033; > 0 and finite (and gamma_s * dt_s <= 1); set from the scenario's
+    ``world.dt_s`` (``runtime.setup.control_config``). Read by the estimators (``core.estimator.make_estimator``
+    in ``core.agent`` and ``runtime.planner_node``), ``cbox_discrete_margin`` and ``core.agent`` (prediction
+    without a measurement, motion bounds). docs/algorithms.md, "Notation"."""
+
+    # ---------------------------------------------------------------- row families
     rows: RowFamily = "certified"
+    """The row family of the constrained methods: ``certified`` (S-LIN, O-LIN, C-BOX: sigma is a guarantee),
+    ``faithful`` (the paper's F-S, F-O, F-C rows) or ``deterministic`` (no uncertainty). Default
+    ``certified``; one of those three. Read by ``MethodSpec.for_method`` (the mccst methods use deterministic
+    connectivity rows whatever it says) and, through ``MethodSpec.conn_rows``, ``core.problem``.
+    docs/algorithms.md, "Row families"."""
+
     quirk2r: bool = False
-    # C-BOX miss budget eps = 1 - sigma_c as fractions (eps_hi, eps_lo, eps_b) of eps (docs/algorithms.md,
-    # "Optimal composition")
+    """Faithful rows only: use 2 R^2 instead of R^2 in the F-S and F-O constants, as the PrSBC code does.
+    Default false. Read by ``core.problem.safety_rows`` and ``obstacle_rows`` (``barrier.faithful_safety``,
+    ``barrier.faithful_obstacle``). docs/algorithms.md, "Row families"."""
+
     eps_split: tuple[float, float, float] = (0.475, 0.05, 0.475)
-    # per connectivity edge: "fixed" (default) builds C-BOX with eps_split; "optimal" with the split among
-    # eps_split and CONN_SPLIT_GRID whose rows the nominal controls violate least (docs/algorithms.md, "Optimal
-    # composition": 1 % less perturbation, but an uncertified step in the 60-step C-ADMM accuracy run, so not the
-    # default). Certified rows only (faithful and deterministic have no split)
+    """How C-BOX divides its miss budget eps = 1 - sigma_c among the sides of the box that bounds the pair's true
+    relative position: fractions (eps_hi, eps_lo, eps_b) of eps for its far side, its near side and its two
+    lateral sides together. Unitless; default (0.475, 0.05, 0.475);
+    three numbers in (0, 1) summing to 1, and with ``conn_split = "optimal"`` eps_lo below 1 - max
+    ``CONN_SPLIT_GRID``. Read by ``core.problem.conn_rows`` (``barrier.cbox``) and ``conn_splits``.
+    docs/algorithms.md, "Optimal composition"."""
+
     conn_split: ConnSplit = "fixed"
+    """Per connectivity edge: ``fixed`` builds C-BOX with ``eps_split``; ``optimal`` with the split among
+    ``eps_split`` and the ``CONN_SPLIT_GRID`` splits whose rows the nominal controls violate least (1 % less
+    perturbation, but an uncertified step in the 60-step C-ADMM accuracy run, so not the default). Certified
+    rows only (faithful and deterministic rows have no split). Default ``fixed``; ``fixed`` or ``optimal``.
+    Read by ``core.problem.conn_rows`` (``barrier.cbox_composed``); recorded in summary.json
+    (``runtime.run``). docs/algorithms.md, "Optimal composition"."""
+
     discrete_margin: bool = False
+    """Subtract dt (2 alpha)^2 from every connectivity constant (``cbox_discrete_margin``): the bound on the
+    second-order term dt |u_i - u_j|^2 of a discrete step (|u_i - u_j| <= 2 alpha), so the row holds for the step
+    actually taken, not only in continuous time. Default false. Read by ``core.problem.conn_rows`` (C-BOX, C-DET
+    and F-C rows). docs/algorithms.md, "Row families"."""
+
     obstacle_filter_m: float = 1.0
+    """Obstacles whose centre is farther than this from a robot's estimate get no row for that robot. m;
+    default 1.0; > 0 and finite. Read by ``core.problem.obstacle_rows``. docs/algorithms.md, "Row families"."""
+
     obstacles: tuple[tuple[float, float], ...] = ()
-    # The communication graph (docs/algorithms.md, "The communication graph"). "measured-and-heard" (default): a
-    # pair is an edge when its measured distance is <= r_comm_m AND the robots hear each other (the radio).
-    # "measured": measured distance <= r_comm_m only (the paper's section II); central methods only: a dec-lct
-    # robot cannot keep an edge with a robot whose messages never reach it (MethodSpec.for_method refuses it).
+    """The obstacle centres (x, y) a robot is configured with. m; default () (none); each a pair of finite numbers;
+    set from the scenario's ``world.obstacles`` (``runtime.setup.control_config``). Read by
+    ``core.problem.obstacle_rows`` and ``los_blocked``. docs/algorithms.md, "Row families" and "Line of
+    sight"."""
+
+    # ---------------------------------------------------------------- the graph and the tree
     graph: GraphReading = "measured-and-heard"
-    # Line of sight (docs/algorithms.md, "Line of sight"), in m: a pair whose MEASURED segment passes closer than
-    # this to an obstacle centre (strictly: distance < los_radius_m; tangent is not blocked) is not eligible for
-    # the tree (its edge weight is +inf); its safety rows stay. 0 (default): no line-of-sight rule. The scenario
-    # sets it to world.obstacle_radius_m when radio.los = true (swarm_agents/runtime/setup.py).
+    """Which pairs are edges of the communication graph. ``measured-and-heard`` (default): measured distance
+    <= r_comm_m AND the robots hear each other (the radio). ``measured``: measured distance <= r_comm_m only
+    (the paper's section II); central methods only, since a dec-lct robot cannot keep an edge with a robot whose
+    messages never reach it (``MethodSpec.for_method`` refuses it). One of ``GRAPH_READINGS``. Read by
+    ``core.central`` and ``runtime.rowcheck``; recorded in summary.json (``runtime.run``). docs/algorithms.md,
+    "The communication graph"."""
+
     los_radius_m: float = 0.0
-    # the mccst baseline keeps the uncertainty-aware safety rows (S-LIN, O-LIN with z(sigma)); the run is then
-    # labelled mccst-uncertain, the method of that name (method_label). Default: deterministic safety (z = 0)
+    """Line of sight: a pair whose MEASURED segment passes closer than this to an obstacle centre (strictly:
+    distance < los_radius_m; tangent is not blocked) is not eligible for the tree (its edge weight is +inf);
+    its safety rows stay. m; default 0 (no line-of-sight rule); >= 0 and finite; set to the scenario's
+    ``world.obstacle_radius_m`` when ``radio.los = true`` (``runtime.setup.control_config``). Read by
+    ``core.problem.los_blocked`` (``edge_weights``, ``tree_eligible``). docs/algorithms.md, "Line of sight"."""
+
+    # ---------------------------------------------------------------- baselines, fallback, estimator
     mccst_uncertain_safety: bool = False
+    """The mccst baseline keeps the uncertainty-aware safety rows (S-LIN, O-LIN with z(sigma)); the run is then
+    labelled mccst-uncertain, the method of that name (``method_label``). Default false: deterministic safety
+    (z = 0). Read by ``MethodSpec.for_method`` and ``method_label``; ``runtime.reproduce`` runs both.
+    docs/algorithms.md, "The MCCST baseline, both ways"."""
+
     slack_weight: float = 1e4
+    """Cost W of the soft-slack fallback: when the rows are infeasible each barrier row gets a slack s_r >= 0 at
+    cost W sum s_r^2 next to |u - u_nom|^2 (rows normalised, so s_r in m/s). Unitless; default 1e4; > 0 and
+    finite. Read by ``core.qp.CentralQp`` (``core.central``, ``runtime.rowcheck``), ``core.ledger.SplitLedger``
+    and the local QPs (``core.localqp.LocalQp`` in ``core.admm``). docs/algorithms.md, "Control bound and
+    slack fallback"."""
+
     estimator: Estimator = "raw"
-    # Kalman filter process model: executed velocity = command + N(0, actuation_cov).
+    """The position estimator of every robot: ``raw`` (the measurement and its covariance) or ``kalman`` (a
+    Kalman filter on the executed velocity model, see ``actuation_cov``). Default ``raw``; ``raw`` or
+    ``kalman``; ``swarm run --estimator`` overrides it. Read by ``core.estimator.make_estimator`` in
+    ``core.agent`` and ``runtime.planner_node``. docs/algorithms.md, "The per-step algorithm"."""
+
     actuation_cov: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
-    # C-ADMM (sections 6.3-6.7)
+    """The Kalman filter's process model: executed velocity = command + N(0, actuation_cov). (m/s)^2; default
+    zero; a symmetric positive semidefinite 2x2 matrix; set from the scenario's ``noise.actuation_cov``
+    (``runtime.setup.control_config``). Read by ``core.estimator.make_estimator`` (``core.agent``,
+    ``runtime.planner_node``). docs/algorithms.md, "The per-step algorithm"."""
+
+    # ---------------------------------------------------------------- C-ADMM (dec-lct)
     admm_variant: AdmmVariant = "one-exchange"
+    """``one-exchange``: one message round per C-ADMM iteration (own value, copies and copy duals in one
+    packet); ``two-exchange``: two rounds (copies, then consensus). Default ``one-exchange``; one of the two.
+    Read by ``core.admm.AdmmAgent``. docs/algorithms.md, "C-ADMM"."""
+
     admm_rho: float = 0.15
+    """C-ADMM penalty rho on the disagreement between a robot's copy of a partner's control and the partner's
+    own. Unitless (it weighs (m/s)^2 against the (m/s)^2 cost); default 0.15; > 0 and finite. Read by
+    ``core.admm.AdmmAgent``; ``swarm bench admm`` measures the choice. docs/algorithms.md, "C-ADMM"."""
+
     admm_max_iter: int = 40
+    """K, the C-ADMM iteration budget of a step (the propagated-streak early stop may end it sooner; also the
+    window of the stall test, max(5, K/5)). Iterations; default 40; >= 1. Read by ``core.admm.AdmmAgent``;
+    ``swarm bench admm --online`` sweeps it. docs/algorithms.md, "C-ADMM"."""
+
     admm_delta_mps: float = 0.005
+    """Tightening delta of every pair row in the local QPs (the row's constant b becomes b - delta), so that a
+    not fully converged pair still meets the untightened row. m/s (rows normalised); default 0.005; >= 0 and
+    finite. Read by ``core.admm.AdmmAgent`` (``core.localqp.admm_constraints``). docs/algorithms.md, "C-ADMM"."""
+
     admm_eps_abs: float = 1e-4
+    """Absolute tolerance of the local stopping test (primal and dual residuals <= sqrt(p) eps_abs + eps_rel
+    |.|). m/s; default 1e-4; >= 0 and finite. Read by ``core.admm.AdmmAgent``. docs/algorithms.md, "C-ADMM"."""
+
     admm_eps_rel: float = 1e-3
+    """Relative tolerance of the local stopping test, as ``admm_eps_abs``. Unitless; default 1e-3; >= 0 and
+    finite. Read by ``core.admm.AdmmAgent``. docs/algorithms.md, "C-ADMM"."""
+
     admm_tau_max: int = 5
+    """A coupled partner silent for more than this many iterations is half-split: every row shared with it
+    becomes the robot's half (a_own^T u_i + b/2 >= 0) and its copy and duals are dropped. Iterations; default 5;
+    >= 1. Read by ``core.admm.AdmmAgent``. docs/algorithms.md, "C-ADMM" and "Splitting the rows"."""
+
     admm_anchored: bool = True
-    # apply the command of the split ledger (ledger.py): every pair row's halves provably sum to the row
+    """Without the split ledger (``admm_certified`` off): apply the anchored split's answer (each pair row split
+    at the anchors the two ends declared when they stopped) rather than the robot's own copy. Default true.
+    Read by ``core.admm.AdmmAgent``. docs/algorithms.md, "Splitting the rows"."""
+
     admm_certified: bool = True
-    # when the ledger's shares are infeasible (no certificate): "iterate" applies C-ADMM's own iterate,
-    # "least-violating" the slack solution over the robot's shares (docs/algorithms.md, "The certified answer")
+    """Apply the command of the split ledger (``core.ledger``): every pair row's halves provably sum to the row,
+    so the answer is certified whenever the robot's shares are feasible. Default true. Read by
+    ``core.admm.AdmmAgent``. docs/algorithms.md, "The certified answer"."""
+
     admm_uncertified: UncertifiedAnswer = "iterate"
-    # partners of a robot whose shares are infeasible offer it more than the target (docs/algorithms.md; measured)
+    """When the ledger's shares are infeasible (no certificate): ``iterate`` applies C-ADMM's own iterate,
+    ``least-violating`` the slack solution over the robot's shares. Default ``iterate``; one of the two. Read
+    by ``core.admm.AdmmAgent``. docs/algorithms.md, "The certified answer"."""
+
     admm_rescue: bool = False
-    admm_relaxation: float | None = None  # over-relaxation alpha in (0, 2); None: per-variant default (admm.py)
+    """Partners of a robot whose shares are infeasible offer it more than the target asks (up to 0.2 m/s more per
+    row, ``core.ledger``). Default false (measured: it does not pay). Read by ``core.admm.AdmmAgent``.
+    docs/algorithms.md, "The certified answer"."""
+
+    admm_relaxation: float | None = None
+    """Over-relaxation alpha of the dual and link updates. Unitless; default None: the per-variant default
+    (``core.admm.DEFAULT_RELAXATION``, 1.8 / 1.5); otherwise strictly between 0 and 2 (1: no relaxation). Read
+    by ``core.agent`` (passed to ``core.admm.AdmmAgent``). docs/algorithms.md, "C-ADMM"."""
+
     admm_warm_duals: bool = True
+    """Warm-start C-ADMM's duals (and the ledger's splits) from the previous step, not only the values. Default
+    true. Read by ``core.agent``. docs/algorithms.md, "C-ADMM"."""
+
     local_solver: LocalSolver = "daqp"
-    # message rounds a step may use in all (1 beacon + tree + C-ADMM, its final round included); when spent, each
-    # robot sends its deadline answer (agent.py, docs/algorithms.md "The certified answer"). 0: no budget; else >= 3
+    """The QP solver of a robot's local problems: ``daqp`` (dense dual active set, exact) or ``osqp``. Default
+    ``daqp``; one of the two. Read by ``core.admm.AdmmAgent`` (``core.localqp.LocalQp``). docs/algorithms.md,
+    "C-ADMM"."""
+
+    # ---------------------------------------------------------------- the step's message rounds (dec-lct)
     step_round_budget: int = 0
-    # Dec-LCT tree protocol
+    """Message rounds a step may use in all (1 beacon + tree + C-ADMM, its final round included); when spent,
+    each robot sends its deadline answer. Rounds; default 0 (no budget); 0 or >= 3 (the beacon, a tree round and
+    the final C-ADMM round). Read by ``core.agent`` (``_over_budget``). docs/algorithms.md, "The step budget"."""
+
     tree_round_budget: int = 60
-    # run the tree agreement inside the C-ADMM rounds (its messages ride in the C-ADMM packets): C-ADMM starts
-    # after the first tree round on the rows of the previous tree and switches to the agreed tree's rows when the
-    # agreement ends (agent.py, docs/algorithms.md "Tree and C-ADMM in the same rounds"). False (default): the tree
-    # first. Off by default: it saves 8 rounds a step but more robots answer uncertified (measured, docs)
+    """The most Dec-LCT flooding rounds a step spends on the tree agreement; then the robot enforces the tree it
+    has. Rounds; default 60; >= 1. Read by ``core.agent`` (``_tree_over``). docs/algorithms.md, "Dec-LCT
+    agreement"."""
+
     tree_overlap: bool = False
-    # with tree_overlap: C-ADMM iterations a robot runs at least after its rows changed, whatever the budget K (the
-    # changed connectivity rows start at the half split and need them; docs/algorithms.md; measured)
+    """Run the tree agreement inside the C-ADMM rounds (its messages ride in the C-ADMM packets): C-ADMM starts
+    after the first tree round on the rows of the previous tree and switches to the agreed tree's rows when the
+    agreement ends. Default false (the tree first): it saves 8 rounds a step but more robots answer uncertified
+    (measured). Read by ``core.agent``. docs/algorithms.md, "Tree and C-ADMM in the same rounds"."""
+
     admm_after_rebase: int = 0
-    beacon_copies: int = 2  # each beacon is sent this many times (independent losses; duplicates are ignored)
-    # a robot heard within this many steps but missing from this step's table is a silent neighbour (agent.py)
+    """With ``tree_overlap``: C-ADMM iterations a robot runs at least after its rows changed, whatever the budget
+    K (the changed connectivity rows start at the half split and need them). Iterations; default 0; >= 0. Read
+    by ``core.agent`` (``_tree_settle``). docs/algorithms.md, "Tree and C-ADMM in the same rounds"."""
+
+    beacon_copies: int = 2
+    """Each beacon is sent this many times (independent losses; duplicates are ignored), so a lossy channel loses
+    a beacon with probability p ** beacon_copies. Copies; default 2; >= 1. Read by ``core.agent`` and the
+    shell's channel (``runtime.host``, ``runtime.channel``); recorded in summary.json (``runtime.run``).
+    docs/algorithms.md, "The per-step algorithm"."""
+
     silent_horizon_steps: int = 3
+    """A robot heard within this many steps but missing from this step's beacon table is a silent neighbour, kept
+    clear of alone. Steps; default 3; >= 1. Read by ``core.agent`` (``_silent_neighbours``).
+    docs/algorithms.md, "The per-step algorithm"."""
 
     def __post_init__(self) -> None:
         for name in ("sigma_s", "sigma_o", "sigma_c"):
@@ -167,7 +354,8 @@ class ControlConfig:
         if self.admm_after_rebase < 0:
             raise ConfigError(f"admm_after_rebase: must be >= 0, got {self.admm_after_rebase}")
         if self.gamma_s * self.dt_s > 1.0:
-            raise ConfigError(f"gamma_s: gamma_s * dt_s must be <= 1 (section 3.2), got {self.gamma_s * self.dt_s}")
+            raise ConfigError("gamma_s: gamma_s * dt_s must be <= 1 (a step may not carry the safety margin past "
+                              f"zero), got {self.gamma_s * self.dt_s}")
         for o in self.obstacles:
             if len(o) != 2 or not all(math.isfinite(c) for c in o):
                 raise ConfigError(f"obstacles: each obstacle is [x, y] with finite numbers, got {o}")
@@ -186,7 +374,7 @@ class ControlConfig:
 
     @property
     def cbox_discrete_margin(self) -> float:
-        """Amount subtracted from each unnormalised C-BOX constant: dt (2 alpha)^2 (section 3.4)."""
+        """Amount subtracted from each unnormalised C-BOX constant: dt (2 alpha)^2 (``discrete_margin``)."""
         return self.dt_s * (2.0 * self.alpha_mps) ** 2 if self.discrete_margin else 0.0
 
     @classmethod
@@ -229,15 +417,40 @@ def _to_tuple(v: object) -> object:
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """What a method changes in the per-step problem (ALGORITHMS.md 8.4)."""
+    """What a method changes in the per-step problem; built by ``for_method`` (docs/algorithms.md, "The
+    experiment and metrics", and "The MCCST baseline, both ways")."""
 
     name: str
+    """The method, one of ``METHODS`` (``for_method`` refuses any other). No default."""
+
     constrained: bool = True
+    """False for ``nominal`` alone: each robot applies its u_nom (no rows, no tree, no messages).
+    Default true. Read by ``core.central.CentralPlanner`` and ``core.agent``."""
+
     conn_rows: RowFamily = "certified"
+    """The row family the method builds (despite the name, the safety and obstacle rows follow it too:
+    ``faithful`` gives F-S, F-O, F-C): ``ControlConfig.rows`` for the LCT methods, ``deterministic`` (C-DET
+    connectivity rows) for the mccst methods. Default ``certified``; one of ``RowFamily``. Read by
+    ``core.problem.conn_rows``, ``safety_rows`` and ``obstacle_rows``. docs/algorithms.md, "Row families"."""
+
     tree: Literal["lct", "fixed-lct", "fixed-graph"] = "lct"
+    """Which connectivity edges are enforced: ``lct`` the tree chosen anew every step (centrally, or by the Dec-LCT
+    agreement), ``fixed-lct`` the first step's tree kept, ``fixed-graph`` every eligible edge of the first step's
+    graph kept. Default ``lct``; one of the three. Read by ``core.central`` (``select_tree``) and ``core.agent``.
+    docs/algorithms.md, "Edge weights and the tree"."""
+
     safety_z: bool = True
+    """The certified and deterministic safety and obstacle rows (S-LIN, O-LIN) include the uncertainty term
+    z(sigma) s; false for ``mccst`` (deterministic safety, z = 0) unless ``ControlConfig.mccst_uncertain_safety``.
+    Default true. Read by ``core.problem.safety_rows`` and ``obstacle_rows``. docs/algorithms.md, "The MCCST
+    baseline, both ways"."""
+
     decentralized: bool = False
+    """True for ``dec-lct`` alone: the agents solve the step (Dec-LCT agreement and C-ADMM); the central planner
+    refuses such a spec. Default false. Read by ``core.central.CentralPlanner``."""
+
     notes: tuple[str, ...] = field(default_factory=tuple)
+    """Free-text remarks on the method. Default empty; ``for_method`` sets none and nothing reads them."""
 
     @classmethod
     def for_method(cls, method: str, cfg: ControlConfig) -> MethodSpec:

@@ -1,4 +1,4 @@
-"""ControlConfig validation: bad values are a ConfigError whose message names the field (STYLE.md: config)."""
+"""ControlConfig validation: bad values are a ConfigError whose message names the field."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from swarm_agents.core.config import ConfigError, ControlConfig, MethodSpec, method_label
 
 
-def test_defaults_are_the_section82_proposals() -> None:
+def test_defaults_are_the_documented_values() -> None:
     cfg = ControlConfig()
     assert (cfg.sigma_s, cfg.sigma_o, cfg.sigma_c) == (0.9, 0.9, 0.9)
     assert (cfg.r_safe_m, cfg.r_obs_m, cfg.r_comm_m) == (0.06, 0.23, 0.6)
@@ -102,7 +102,7 @@ def test_config_error_is_a_value_error() -> None:
 
 
 def test_gamma_s_dt_above_one_is_rejected() -> None:
-    """3.2 discrete-time corollary needs gamma_s dt <= 1."""
+    """The discrete-time safety condition needs gamma_s dt <= 1."""
     with pytest.raises(ConfigError, match="gamma_s"):
         ControlConfig(gamma_s=40.0, dt_s=0.033)
     ControlConfig(gamma_s=30.0, dt_s=0.033)
