@@ -76,13 +76,33 @@ def _psd(m: Matrix2, field: str) -> None:
 
 @dataclass(frozen=True)
 class WorldSpec:
-    """Time step, horizon, robot size and circular obstacles (centres in m, one shared radius)."""
+    """The scenario's ``[world]`` table: time step, horizon, robot size and circular obstacles (centres in m, one
+    shared radius)."""
 
     dt_s: float
+    """``world.dt_s``: the control period; the sim moves every robot by dt_s * (command + actuation noise) per step
+    (``sim_server.world``), and the robots are configured with it (``ControlConfig.dt_s``). s; required; > 0 and
+    finite."""
+
     steps: int
+    """``world.steps``: how many steps a run lasts (``swarm run --steps`` overrides it, ``with_overrides``). Steps;
+    required; an integer >= 1. Read by ``swarm_agents.runtime.run`` (the sim's settings, ``--kill`` bounds) and
+    ``swarm_agents.runtime.reproduce``."""
+
     robot_diameter_m: float
+    """``world.robot_diameter_m``: two robots whose true centres are closer than this collide (the collision
+    metric, ``sim_server.metrics``; also drawn by the dashboard). m; required; > 0 and finite."""
+
     obstacle_radius_m: float
+    """``world.obstacle_radius_m``: the radius of every obstacle disc. A robot whose true centre is inside it hits
+    the obstacle (``sim_server.metrics``); with ``radio.los`` it is the disc that blocks a radio link
+    (``sim_server.radio``) and the robots' line-of-sight radius (``ControlConfig.los_radius_m``). The robots'
+    obstacle rows keep ``control.r_obs_m`` instead. m; required; > 0 and finite."""
+
     obstacles: tuple[Point, ...] = ()
+    """``world.obstacles``: the obstacle centres [x, y]. m; default none; each a pair of finite numbers. The sim
+    (metrics, line of sight) and the robots (``ControlConfig.obstacles``, via
+    ``swarm_agents.runtime.setup.control_config``) both get them."""
 
     def __post_init__(self) -> None:
         _finite_pos(self.dt_s, "world.dt_s")
@@ -107,10 +127,23 @@ class InitSpec:
     """
 
     layout: str
+    """``init.layout``: the initial arrangement; ``"grid"`` is the only one (``LAYOUTS``). Required."""
+
     cols: int
+    """``init.cols``: grid columns (along x). Required; an integer >= 1; ``with_overrides(robots=N)`` recomputes
+    it."""
+
     rows: int
+    """``init.rows``: grid rows (along y). Required; an integer >= 1; the group sizes must fill cols * rows cells
+    in the file (only ``--robots`` leaves the last row partly filled); ``with_overrides(robots=N)`` recomputes
+    it."""
+
     spacing_m: float
+    """``init.spacing_m``: the grid pitch, the same along x and y. m; required; > 0 and finite."""
+
     center: Point = (0.0, 0.0)
+    """``init.center``: the centre of the grid [x, y]. m; default [0, 0]; finite. Also the centre of the angle
+    order that assigns robots to subgroups (``group_of``)."""
 
     def __post_init__(self) -> None:
         _check(self.layout in LAYOUTS, "init.layout", f"must be one of {LAYOUTS}, got {self.layout!r}")
@@ -122,14 +155,34 @@ class InitSpec:
 
 @dataclass(frozen=True)
 class GroupSpec:
-    """One subgroup and its task (ALGORITHMS.md 8.1): ``rendezvous`` at ``center`` or ``circle`` around it."""
+    """One ``[[groups]]`` table: a subgroup and its task, ``rendezvous`` at ``center`` or ``circle`` around it
+    (``targets``; docs/algorithms.md, "The experiment and metrics"). Groups take consecutive blocks of the angle
+    order in file order (``group_of``)."""
 
     name: str
+    """``groups.name``: the subgroup's name (recordings, reports, the dashboard's legend). Required; non-empty and
+    unique among the groups."""
+
     size: int
+    """``groups.size``: how many robots the subgroup has. Required; an integer >= 1; the sizes sum to N (``--robots``
+    redistributes them, ``with_overrides``)."""
+
     task: str
+    """``groups.task``: ``rendezvous`` (every robot's target is ``center``) or ``circle`` (targets spread on a
+    circle of ``radius_m`` about ``center`` that turns with ``period_steps_per_robot``). Required; one of
+    ``TASKS``."""
+
     center: Point
+    """``groups.center``: the task centre [x, y]. m; required; finite."""
+
     radius_m: float | None = None
+    """``groups.radius_m``: the circle task's radius. m; required for ``circle`` (> 0 and finite), not allowed for
+    ``rendezvous``."""
+
     period_steps_per_robot: float | None = None
+    """``groups.period_steps_per_robot``: P of the circle task, whose targets turn once every P * size steps (phi =
+    2 pi i / size + 2 pi t / (P size)). Steps; required for ``circle`` (> 0 and finite), not allowed for
+    ``rendezvous``."""
 
     def __post_init__(self) -> None:
         where = f"groups[{self.name!r}]"
@@ -151,11 +204,21 @@ class GroupSpec:
 
 @dataclass(frozen=True)
 class NoiseSpec:
-    """Sensor noise N(0, cov_scale * sensor_cov) per robot and step; executed u = u + N(0, actuation_cov)."""
+    """The ``[noise]`` table: sensor noise N(0, cov_scale * sensor_cov) per robot and step; executed u = u +
+    N(0, actuation_cov). Drawn by ``sim_server.noise`` from the run's seed."""
 
     sensor_cov: Matrix2
+    """``noise.sensor_cov``: the covariance of a position measurement (before ``cov_scale``); the robots are told
+    the scaled one with every measurement. m^2; required; a symmetric positive semidefinite 2x2 matrix."""
+
     cov_scale: float = 1.0
+    """``noise.cov_scale``: a factor on ``sensor_cov`` (``swarm run --cov-scale`` overrides it); two runs that differ
+    only in it see exactly proportional noise. Unitless; default 1; > 0 and finite."""
+
     actuation_cov: Matrix2 = ((0.0, 0.0), (0.0, 0.0))
+    """``noise.actuation_cov``: the covariance of the executed velocity's error (the sim adds N(0, actuation_cov) to
+    every command); the robots' Kalman filter is configured with it (``ControlConfig.actuation_cov``). (m/s)^2;
+    default zero (no actuation noise); a symmetric positive semidefinite 2x2 matrix."""
 
     def __post_init__(self) -> None:
         _psd(self.sensor_cov, "noise.sensor_cov")
@@ -181,8 +244,16 @@ class RadioSpec:
     measured segment it blocks (ControlConfig.los_radius_m)."""
 
     range_m: float
+    """``radio.range_m``: R_c, the radio range: robots within it (true distance) are linked (``sim_server.radio``),
+    the metrics' graph uses it, and the robots' ``ControlConfig.r_comm_m`` is set to it. m; required; > 0 and
+    finite."""
+
     link_loss: float = 0.0
+    """``radio.link_loss``: the probability that a link within range is down at a step, drawn independently per
+    link and step from the run's seed (``sim_server.radio.links``). Unitless; default 0; in [0, 1)."""
+
     los: bool = False
+    """``radio.los``: line of sight, as above. Default false; true or false."""
 
     def __post_init__(self) -> None:
         _finite_pos(self.range_m, "radio.range_m")
@@ -192,17 +263,39 @@ class RadioSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A whole experiment. ``control`` is the raw ``[control]`` table, read-only, parsed by the robot side."""
+    """A whole experiment: one scenario TOML file. ``control`` is the raw ``[control]`` table, read-only, parsed by
+    the robot side."""
 
     name: str
+    """``name``: the scenario's name (run directory names, run.json and summary.json, progress lines). Required;
+    non-empty."""
+
     description: str
+    """``description``: one line of free text for people. Default ""; nothing reads it."""
+
     world: WorldSpec
+    """The ``[world]`` table (required)."""
+
     init: InitSpec
+    """The ``[init]`` table (required)."""
+
     groups: tuple[GroupSpec, ...]
+    """The ``[[groups]]`` tables, in file order (required: at least one)."""
+
     noise: NoiseSpec
+    """The ``[noise]`` table (required)."""
+
     radio: RadioSpec
+    """The ``[radio]`` table (required)."""
+
     control: Mapping[str, object] = dataclasses.field(default_factory=dict)
+    """The ``[control]`` table, untouched: ``swarm_agents.runtime.setup.control_config`` builds a
+    ``ControlConfig`` from it (every key is a ControlConfig field, documented there). The sim reads ``r_safe_m``
+    and ``r_obs_m`` for its margins (``sim_server.metrics``), the dashboard ``sigma_s`` and ``estimator``.
+    Default empty (every ControlConfig default); keys must be strings."""
+
     source_path: Path | None = None
+    """The file it was loaded from (error messages name it); None for a scenario built in code. Not a TOML key."""
 
     def __post_init__(self) -> None:
         _check(bool(self.name), "name", "must be a non-empty string")
