@@ -1,6 +1,6 @@
 """The ``swarm dashboard`` and ``swarm replay`` subcommands: argument parsing, validation, exit codes.
 
-``swarm_agents.cli`` calls ``add_parsers(sub)`` and, for ``args.cmd in COMMANDS``, ``main(args)``. Bad input is
+``swarm_agents.cli`` calls ``add_parsers(sub)``; both parsers bind ``main(args)`` as their ``func``. Bad input is
 one line on stderr and exit code 2; Ctrl-C or SIGTERM ends the command cleanly (exit 130 / 143).
 """
 
@@ -68,6 +68,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     rep.add_argument("--wait-s", type=float, default=None,
                      help="give up if no dashboard or router is linked within this many seconds (default: wait)")
     rep.add_argument("--quiet", action="store_true", help="no progress output")
+    for parser in (dash, rep):
+        parser.set_defaults(func=main)
 
 
 class UsageError(ValueError):

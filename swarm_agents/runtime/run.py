@@ -19,7 +19,7 @@ import datetime as _dt
 import json
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,22 @@ from .vclock import run_virtual
 
 class RunError(ValueError):
     """A user-facing problem with run options (one line, says what to do)."""
+
+
+def parse_control(items: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """``--control KEY=VALUE`` options as ``RunOptions.control_overrides``: VALUE is JSON, or else the string
+    itself. The keys are checked when the config is built (:func:`load`)."""
+    out: list[tuple[str, Any]] = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise RunError(f"--control: expected KEY=VALUE, got {item!r}")
+        try:
+            value: Any = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key, value))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
