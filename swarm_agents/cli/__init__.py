@@ -4,9 +4,10 @@ Every subcommand's parser binds its handler with ``set_defaults(func=...)``; :fu
 ``args.func(args)``, which returns the exit code. Bad input from a user gets one line that says what to do and
 exit code 2; nothing here prints a traceback for a mistake the user can fix.
 
-Where the commands are: :mod:`.run` (run, demo), :mod:`.report` (report, reproduce), :mod:`.bench` (bench),
-:mod:`.roles` (sim, agent, planner, router, faults), ``swarm_agents.dashboard.commands`` (dashboard, replay);
-:mod:`.options` holds the option groups they share.
+Where the commands are: :mod:`.run` (run, demo), :mod:`.report` (report, reproduce), :mod:`.bench` (bench:
+each ``swarm_agents.runtime.bench_*`` module registers its own), :mod:`.roles` (sim, agent, planner, router,
+faults), ``swarm_agents.dashboard.commands`` (dashboard, replay); :mod:`.options` holds the option groups they
+share and :mod:`.parser` the parser class.
 """
 
 from __future__ import annotations
@@ -19,19 +20,21 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 import argparse  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
+from typing import cast  # noqa: E402
 
 from . import bench, report, roles, run  # noqa: E402
+from .parser import Parser  # noqa: E402
 from .run import default_round_timeout_ms  # noqa: E402
 
 __all__ = ["build_parser", "default_round_timeout_ms", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole ``swarm`` parser."""
-    ap = argparse.ArgumentParser(prog="swarm", description="Dec-LCT: decentralised global and subgroup "
-                                 "connectivity maintenance under localisation uncertainty, as a message-passing "
-                                 "agent runtime.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
+def build_parser() -> Parser:
+    """The whole ``swarm`` parser (``swarm bench``'s subcommands are added on its first use)."""
+    ap = Parser(prog="swarm", description="Dec-LCT: decentralised global and subgroup connectivity maintenance "
+                "under localisation uncertainty, as a message-passing agent runtime.")
+    # every subparser is a Parser (add_subparsers' default class); the adders need only the ArgumentParser API
+    sub = cast("argparse._SubParsersAction[argparse.ArgumentParser]", ap.add_subparsers(dest="cmd", required=True))
     run.add_run_parser(sub)
     report.add_report_parser(sub)
     bench.add_parser(sub)

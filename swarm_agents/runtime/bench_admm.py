@@ -38,6 +38,7 @@ from swarm_agents.core.config import AdmmVariant, ControlConfig, MethodSpec
 from swarm_agents.core.localqp import LocalQp
 from swarm_agents.core.problem import RowSet
 from swarm_agents.core.qp import CentralQp
+from swarm_agents.runtime import benches
 
 F = NDArray[np.float64]
 VARIANTS: tuple[AdmmVariant, ...] = ("one-exchange", "two-exchange")
@@ -259,6 +260,34 @@ def bench_admm(sizes: tuple[int, ...] = (48, 200, 500), steps: int = 3, seed: in
                          f"{q['osqp_us']:.0f} | {q['osqp_us'] / q['daqp_us']:.1f} | {q['diff']:.1e} |")
     lines += ["", f"bench wall time {time.perf_counter() - t_start:.0f} s ({workers} workers)"]
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench admm [--quick]``, and ``--online``: the closed-loop budget sweep of :mod:`bench_online`."""
+    p = benches.add_bench_parser(sub, "admm", __doc__, _command)
+    benches.add_seeds(p)
+    benches.add_quick(p)
+    benches.add_workers(p)
+    benches.add_steps(p)
+    p.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="admm --online: override one [control] value of the dec-lct runs (VALUE is JSON), "
+                   "repeatable; e.g. tree_overlap=false")
+    p.add_argument("--online", action="store_true",
+                   help="admm: closed-loop dec-lct per C-ADMM budget K against central-lct (bench_online.py): "
+                   "perturbation ratio, rows violated, margins, lambda2, rounds per step")
+    p.add_argument("--ks", default=None, metavar="K,K,...",
+                   help="admm --online: the budgets (default 2,4,6,8,12,16,24,40)")
+    benches.add_scenario(p)
+    benches.add_out(p)
+
+
+def _command(args: argparse.Namespace) -> int:
+    if args.online:
+        from swarm_agents.runtime import bench_online
+
+        return bench_online.command(args)
+    print(bench_admm(sizes=(48, 200) if args.quick else (48, 200, 500)))
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

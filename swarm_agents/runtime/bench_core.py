@@ -7,6 +7,7 @@ measured in the same run.
 
 from __future__ import annotations
 
+import argparse
 import time
 from dataclasses import dataclass
 
@@ -18,6 +19,7 @@ from swarm_agents.core import problem, tree
 from swarm_agents.core.config import ControlConfig, MethodSpec
 from swarm_agents.core.qp import CentralQp
 
+from . import benches
 from .setup import control_config
 
 
@@ -96,6 +98,11 @@ def _mc_pass(samples: int = 100_000, repeats: int = 5) -> str:
         _ = float(np.mean(g >= 0))
         times.append(time.perf_counter() - t0)
     return f"Monte Carlo pass (1e5 samples, one C-BOX pair): median {np.median(times) * 1e3:.2f} ms"
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench core [--quick]``."""
+    benches.add_quick_bench(sub, "core", __doc__, lambda quick: bench_core(quick=quick))
 
 
 if __name__ == "__main__":

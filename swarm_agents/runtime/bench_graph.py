@@ -10,10 +10,14 @@ sight"; 0 unless the scenario's radio has line of sight). Nothing is run: this i
 
 from __future__ import annotations
 
-from sim_server.scenario import check_initial_connectivity, load_scenario
+import argparse
+
+from sim_server.scenario import ScenarioError, check_initial_connectivity, load_scenario
 from sim_server.world import World
 from swarm_agents.core import problem
+from swarm_agents.core.config import ConfigError
 
+from . import benches
 from .setup import control_config
 
 
@@ -45,3 +49,20 @@ def bench_graph(scenario: str = "paper48", seeds: int = 1) -> str:
                      f"{c['measured'] - c['measured_and_heard']} | {c['measured_los_blocked']} | "
                      f"{c['measured_and_heard_los_blocked']} |")
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench graph [--scenario NAME] [--seeds N]``."""
+    p = benches.add_bench_parser(sub, "graph", __doc__, _command)
+    benches.add_seeds(p)
+    benches.add_scenario(p)
+
+
+def _command(args: argparse.Namespace) -> int:
+    if args.seeds is not None and args.seeds < 1:
+        return benches.error(f"--seeds must be >= 1, got {args.seeds}")
+    try:
+        print(bench_graph(args.scenario or "paper48", args.seeds or 1))
+    except (ScenarioError, ConfigError) as exc:
+        return benches.error(str(exc))
+    return 0

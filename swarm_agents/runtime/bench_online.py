@@ -20,6 +20,7 @@ step or lambda2 = 0 step that the K = 40 runs do not have.
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import dataclasses
 import json
@@ -30,8 +31,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sim_server.scenario import ScenarioError
+from swarm_agents.core.config import ConfigError
+from swarm_agents.runtime.benches import error
 from swarm_agents.runtime.rowcheck import check_run
-from swarm_agents.runtime.run import RunOptions, load, run_memory
+from swarm_agents.runtime.run import RunError, RunOptions, load, parse_control, run_memory
 
 KS: tuple[int, ...] = (2, 4, 6, 8, 12, 16, 24, 40)
 SCENARIOS: tuple[str, ...] = ("paper48", "paper48-kf")
@@ -135,6 +139,27 @@ def bench_online(ks: Sequence[int] = KS, scenarios: Sequence[str] = SCENARIOS, s
             for job, fut in futs:
                 note(job, fut.result())
     return table(results, ks, scenarios, seeds, steps)
+
+
+def command(args: argparse.Namespace) -> int:
+    """``swarm bench admm --online`` (options: ``bench_admm.add_parser``); a bad option is one line, exit 2,
+    before any run."""
+    try:
+        ks = KS if args.ks is None else tuple(int(k) for k in args.ks.split(","))
+    except ValueError:
+        return error(f"--ks: a comma list of integers, got {args.ks!r}")
+    if not ks or min(ks) < 1 or args.workers < 1:
+        return error("--ks must be >= 1 each and --jobs >= 1")
+    scen = SCENARIOS if args.scenario is None else tuple(args.scenario.split(","))
+    try:
+        control = parse_control(args.control)
+        if control:  # unknown keys and bad values fail here, before any run
+            load(RunOptions(scenario=scen[0], method="dec-lct", control_overrides=control))
+    except (ScenarioError, ConfigError, RunError) as exc:
+        return error(str(exc))
+    print(bench_online(ks, scen, seeds=args.seeds or 3, steps=args.steps or 60,
+                       out=args.out or Path("runs/bench-online"), jobs=args.workers, control=control))
+    return 0
 
 
 def table(results: dict[tuple[str, int, int | None], dict[str, Any]], ks: Sequence[int], scenarios: Sequence[str],

@@ -46,6 +46,7 @@ from typing import Any
 
 from sim_server.scenario import group_of, load_scenario
 
+from . import benches
 from .run import RunOptions, run_memory
 
 PLANS = ("none", "drop10", "drop30", "delay20", "delay50j20", "kill", "partition")
@@ -257,6 +258,24 @@ def run_checked(seeds: int, steps: int, plans: str, out: Path, scenario: str, ro
     _quiet()
     print(bench_reliability(seeds, steps, names, out, scenario, robots, jobs=jobs))
     return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench reliability``: the options of :func:`add_arguments` with the bench's shared help texts."""
+    p = benches.add_bench_parser(sub, "reliability", __doc__, _command)
+    benches.add_seeds(p)
+    benches.add_workers(p)
+    benches.add_steps(p)
+    p.add_argument("--plans", default="all", help="reliability: comma list of fault plans (default all)")
+    p.add_argument("--robots", type=int, default=None, help="reliability: fewer robots (a smoke run)")
+    benches.add_scenario(p)
+    benches.add_out(p)
+
+
+def _command(args: argparse.Namespace) -> int:
+    return run_checked(args.seeds or 3, args.steps or DEFAULT_STEPS, args.plans,
+                       args.out or Path("runs/bench-reliability"), args.scenario or "paper48", args.robots,
+                       args.workers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -12,6 +12,7 @@ process. Steps are kept small so that the default bench stays under ~10 minutes 
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import statistics
@@ -26,6 +27,7 @@ from sim_server.recording import read_steps
 from sim_server.scenario import initial_positions, load_scenario
 from transport.keyexpr import fresh_namespace
 
+from . import benches
 from .launcher import LaunchOptions, Swarm, Topology, chunks, free_port, run_zenoh, wait_listening
 from .node import format_ids
 from .run import RunOptions, run_memory, step_rounds
@@ -197,3 +199,8 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
               "ratio = per-round / raw round. RSS: the largest agent process; peak counts shared pages, private is "
               "its own anonymous memory."]
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench runtime [--quick]``."""
+    benches.add_quick_bench(sub, "runtime", __doc__, lambda quick: bench_runtime(quick=quick))

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from . import benches
 from .run import RunOptions, run_memory
 
 CONFIGS = (("raw", "paper48"), ("kalman", "paper48-kf"))
@@ -106,6 +107,21 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"{statistics.median(r['mean_perturbation'] for r in rs):.4f} | "
             f"{(statistics.fmean(nees) if nees else float('nan')):.2f} |")
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench safety [--seeds N] [--quick] [--workers W]``."""
+    p = benches.add_bench_parser(sub, "safety", __doc__, _command)
+    benches.add_seeds(p)
+    benches.add_quick(p)
+    benches.add_workers(p)
+
+
+def _command(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        return benches.error(f"--workers must be >= 1, got {args.workers}")
+    print(bench_safety(seeds=2 if args.quick else (args.seeds or 10), workers=args.workers))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

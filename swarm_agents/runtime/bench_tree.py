@@ -8,6 +8,7 @@ centralised lexicographic Kruskal. Goal: rounds <= diameter + 5.
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import networkx as nx
@@ -18,6 +19,7 @@ from swarm_agents.core import problem, tree
 from swarm_agents.core.config import MethodSpec
 from swarm_agents.core.dmst import NodeRecord, flood_sync
 
+from . import benches
 from .setup import control_config
 
 
@@ -66,6 +68,11 @@ def bench_tree(sizes: tuple[int, ...] = (48, 200, 500), seeds: int = 3, quick: b
             lines.append(f"| {n} | {seed} | {len(w)} | {diam} | {rounds} | {rounds - diam} | {sent} | {same} | "
                          f"{dt * 1e3:.0f} |")
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench tree [--quick]``."""
+    benches.add_quick_bench(sub, "tree", __doc__, lambda quick: bench_tree(quick=quick))
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ through the full field checks alone (fast paths switched off), with the ratio.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from swarm_agents.core.dmst import NodeRecord, TreeRound
 from transport import codec
 from transport import messages as wire
 
+from . import benches
 from . import wire as conv
 
 
@@ -62,3 +64,8 @@ def bench_wire(batch: int = 400, repeats: int = 7) -> str:
             full = _median_us(lambda: to_core(codec.decode(payload, cls, key_rid=3)), batch, repeats)  # noqa: B023
         lines.append(f"| {name} | {len(payload)} | {enc:.1f} | {fast:.1f} | {full:.1f} | {full / fast:.1f}x |")
     return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``swarm bench wire [--quick]``."""
+    benches.add_quick_bench(sub, "wire", __doc__, lambda quick: bench_wire(batch=100 if quick else 400))
