@@ -7,23 +7,23 @@ exit code 2; nothing here prints a traceback for a mistake the user can fix.
 Where the commands are: :mod:`.run` (run, demo), :mod:`.report` (report, reproduce), :mod:`.bench` (bench:
 each ``swarm_agents.runtime.bench_*`` module registers its own), :mod:`.roles` (sim, agent, planner, router,
 faults), ``swarm_agents.dashboard.commands`` (dashboard, replay); :mod:`.options` holds the option groups they
-share and :mod:`.parser` the parser class.
+share and :mod:`.parser` the parser class and the global options ``--version`` and ``-v``.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # BLAS threads oversubscribe 2 cores badly (set before numpy loads)
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import cast  # noqa: E402
 
 from . import bench, report, roles, run  # noqa: E402
-from .parser import Parser  # noqa: E402
+from .parser import Parser, add_global_options  # noqa: E402
 from .run import default_round_timeout_ms  # noqa: E402
 
 __all__ = ["build_parser", "default_round_timeout_ms", "main"]
@@ -33,6 +33,7 @@ def build_parser() -> Parser:
     """The whole ``swarm`` parser (``swarm bench``'s subcommands are added on its first use)."""
     ap = Parser(prog="swarm", description="Dec-LCT: decentralised global and subgroup connectivity maintenance "
                 "under localisation uncertainty, as a message-passing agent runtime.")
+    add_global_options(ap)
     # every subparser is a Parser (add_subparsers' default class); the adders need only the ArgumentParser API
     sub = cast("argparse._SubParsersAction[argparse.ArgumentParser]", ap.add_subparsers(dest="cmd", required=True))
     run.add_run_parser(sub)
@@ -49,7 +50,13 @@ def build_parser() -> Parser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``swarm``: parse ``argv`` (default ``sys.argv[1:]``), run the command; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    from swarm_agents.runtime.logs import set_verbosity
+
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version or a usage error, said on stdout / stderr
+        return exc.code if isinstance(exc.code, int) else 0
+    set_verbosity(args.verbose, args.cmd)
     try:
         code: int = args.func(args)
     except KeyboardInterrupt:

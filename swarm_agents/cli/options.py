@@ -1,13 +1,15 @@
 """The option groups several ``swarm`` commands share, and the helpers their handlers use.
 
 Each ``add_*`` function adds a fixed list of options in a fixed order (the order ``--help`` shows them in).
-Only argparse is imported at module level.
+Only argparse and the plain dataclasses of :mod:`swarm_agents.core.config` are imported at module level.
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from swarm_agents.core.config import METHODS  # plain dataclasses: no numpy before the thread settings
 
 METHODS_HELP = ("dec-lct (the paper, decentralised agents; default), central-lct (same tree and QP solved "
                 "centrally: the reference), mccst (LCT without uncertainty, deterministic safety rows), "
@@ -27,7 +29,7 @@ RUN_DIR_HELP = "run directory (default runs/<scenario>-<method>-s<seed>-<time>)"
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """Which experiment: scenario, method, size, length, seed."""
     p.add_argument("--scenario", default="paper48", help="scenario name in deploy/scenarios or a TOML path")
-    p.add_argument("--method", default="dec-lct", help=METHODS_HELP)
+    p.add_argument("--method", default="dec-lct", choices=METHODS, help=METHODS_HELP)
     p.add_argument("--robots", type=int, default=None, help="override the number of robots")
     p.add_argument("--steps", type=int, default=None, help="override the number of steps")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise generators (default 0)")

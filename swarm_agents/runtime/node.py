@@ -28,6 +28,7 @@ from typing import Any, Literal
 from transport.base import TransportError
 from transport.zenoh_transport import ZenohSettings, ZenohTransport, open_router
 
+from .logs import LOG_FORMAT
 from .run import RunError
 
 Mode = Literal["peer", "client"]
@@ -154,7 +155,8 @@ def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
     # Zenoh's callback threads need the GIL to hand a sample to the loop; with the default 5 ms switch
     # interval each of them can wait that long behind a busy loop thread, which throttles delivery.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {role} %(name)s: %(message)s", stream=sys.stderr)
+    # the level is the process's: warnings, or what ``swarm -v`` set (:mod:`.logs`)
+    logging.basicConfig(format=LOG_FORMAT.format(role=role), stream=sys.stderr)
 
     async def supervised() -> int:
         loop = asyncio.get_running_loop()
