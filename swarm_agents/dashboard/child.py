@@ -82,11 +82,12 @@ class RunDashboard:
 
     def start(self) -> None:
         """Start the child; returns at once (the page comes up when the swarm is)."""
+        from swarm_agents.runtime.logs import child_flags
         from swarm_agents.runtime.node import CHILD_ENV, set_parent_death_signal
 
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        argv = [self.python, "-m", "swarm_agents.cli", "dashboard", str(self.run_dir), "--host", self.host,
-                "--port", str(self.port), "--wait-run-s", repr(self.wait_s)]
+        argv = [self.python, "-m", "swarm_agents.cli", *child_flags(), "dashboard", str(self.run_dir),
+                "--host", self.host, "--port", str(self.port), "--wait-run-s", repr(self.wait_s)]
         self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, env={**os.environ, **CHILD_ENV},
                                      start_new_session=True, preexec_fn=set_parent_death_signal)

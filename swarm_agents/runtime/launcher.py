@@ -2,7 +2,8 @@
 
 Theory of operation. The launcher validates the options (:func:`run.prepare`: a bad option fails here,
 before anything starts), picks a namespace and a free port on 127.0.0.1 (or ``--listen``), and starts the
-children, each ``python -m swarm_agents.cli <role> ...`` in its own session (process group):
+children, each ``python -m swarm_agents.cli <role> ...`` in its own session (process group), with this
+process's ``-v`` flags (:func:`logs.child_flags`):
 
 - ``topology="router"``: a ``swarm router`` listening on the endpoint; the sim and the agent processes are
   Zenoh clients of it (the default: with 48 agent processes on 2 cores it formed in 1.8 s and ran 5.6 s per
@@ -53,6 +54,7 @@ from typing import IO, Any, Literal
 from transport.keyexpr import fresh_namespace, validate_namespace
 from transport.zenoh_transport import ZenohSettings
 
+from .logs import child_flags
 from .node import CHILD_ENV, format_ids, set_parent_death_signal
 from .run import RunError, RunOptions, prepare
 
@@ -369,7 +371,8 @@ class Swarm:
         fh = open(log, "wb")  # noqa: SIM115 (closed in close())
         self._files.append(fh)
         env = {**os.environ, **CHILD_ENV}
-        proc = subprocess.Popen([self.python, "-m", module, *argv], stdin=subprocess.DEVNULL,
+        flags = child_flags() if module == "swarm_agents.cli" else []  # it logs at our level (swarm -v)
+        proc = subprocess.Popen([self.python, "-m", module, *flags, *argv], stdin=subprocess.DEVNULL,
                                 stdout=fh, stderr=None if inherit_stderr else subprocess.STDOUT, env=env,
                                 start_new_session=True, preexec_fn=set_parent_death_signal)
         child = Child(name, proc, log)

@@ -13,11 +13,14 @@ import logging
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from swarm_agents.cli import build_parser, main
 from swarm_agents.core.config import METHODS
+from swarm_agents.runtime.launcher import Swarm
+from swarm_agents.runtime.logs import child_flags
 
 COMMANDS = {"run", "report", "bench", "demo", "reproduce", "sim", "agent", "planner", "router", "faults",
             "dashboard", "replay"}
@@ -78,12 +81,28 @@ def test_version_without_the_package_installed_says_so(capsys: pytest.CaptureFix
 @pytest.mark.usefixtures("root_level")
 @pytest.mark.parametrize(("flags", "level"), [([], logging.WARNING), (["-v"], logging.INFO),
                                               (["-vv"], logging.DEBUG), (["--verbose", "-vv"], logging.DEBUG)])
-def test_verbose_sets_the_log_level(flags: list[str], level: int, capsys: pytest.CaptureFixture[str]) -> None:
+def test_verbose_sets_the_log_level_and_the_children_get_it(flags: list[str], level: int,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
     logging.getLogger().setLevel(logging.WARNING)
     # a command that fails at once (faults without --connect), after the level is set
     assert main([*flags, "faults", "--clear"]) == 2
     assert "--connect" in capsys.readouterr().err
     assert logging.getLogger().level == level
+    assert child_flags() == {logging.WARNING: [], logging.INFO: ["-v"], logging.DEBUG: ["-vv"]}[level]
+
+
+@pytest.mark.usefixtures("root_level")
+def test_the_launcher_puts_the_flags_where_the_child_parses_them(tmp_path: Path) -> None:
+    logging.getLogger().setLevel(logging.DEBUG)
+    swarm = Swarm(sys.executable, tmp_path, grace_s=5.0)
+    try:
+        child = swarm.start("version", ["--version"])
+        assert child.proc.wait(timeout=120) == 0
+    finally:
+        swarm.close()
+    argv = child.proc.args  # [python, -m, swarm_agents.cli, *flags, *argv]
+    assert isinstance(argv, list) and argv[3:] == ["-vv", "--version"]
+    assert (tmp_path / "version.log").read_text().startswith("swarm ")
 
 
 @pytest.mark.parametrize("argv", [["run", "--method", "magic"], ["planner", "--method", "magic"],
