@@ -47,7 +47,7 @@ def _pos(name: str, v: float, *, zero_ok: bool = False) -> None:
 @dataclass(frozen=True)
 class ControlConfig:
     """The parameters of the per-step problem and of the algorithms that solve it (docs/algorithms.md,
-    "Notation" and "The per-step problem").
+    "Notation and conventions" and "The per-step problem").
 
     Built by ``swarm_agents.runtime.setup.control_config`` from the scenario's ``[control]`` table over the world
     facts a robot is configured with (``dt_s``, ``r_comm_m``, ``obstacles``, ``los_radius_m``, ``actuation_cov``),
