@@ -46,7 +46,7 @@ reliability: $(STAMP)
 # and the claims table); finished runs under runs/reproduce are reused. Long: see README, "Reproducing the paper".
 REPRO_JOBS ?= 2
 reproduce: $(STAMP)
-	$(BIN)/swarm reproduce --jobs $(REPRO_JOBS)
+	$(BIN)/swarm reproduce --jobs $(REPRO_JOBS) --readme README.md
 
 clean:
 	rm -rf $(VENV) runs .mypy_cache .ruff_cache

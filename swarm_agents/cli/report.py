@@ -41,6 +41,9 @@ def add_reproduce_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser
                      help="where the run directories go and are reused from (default runs/reproduce)")
     rep.add_argument("--snapshot-steps", default=None, metavar="K,K,...",
                      help="Fig. 2 steps (default: the middle and the last step)")
+    rep.add_argument("--readme", type=Path, default=None, metavar="FILE",
+                     help="also rewrite the block between the <!-- reproduce:begin --> and <!-- reproduce:end --> "
+                     "lines of FILE (the project README: make reproduce passes README.md) with the claims table")
     rep.add_argument("--quiet", action="store_true", help="no progress lines")
     rep.set_defaults(func=cmd_reproduce)
 
@@ -64,7 +67,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                           methods=METHODS if args.methods is None else rp.parse_list(args.methods, "--methods"),
                           seeds=args.seeds, steps=args.steps, out=args.out, runs=args.runs, jobs=args.jobs,
                           snapshot_steps=None if args.snapshot_steps is None else rp.parse_steps(args.snapshot_steps),
-                          progress=not args.quiet)
+                          progress=not args.quiet, readme=args.readme)
         readme = rp.reproduce(opts)
     except rp.ReproduceError as exc:
         print(f"swarm reproduce: error: {exc}", file=sys.stderr)

@@ -180,8 +180,9 @@ def test_reproduce_short_paper48(tmp_path: Path, capsys: pytest.CaptureFixture[s
     readme.write_text(f"# title\n\nabove\n\n{rp.BEGIN}\nstale\n{rp.END}\n\nbelow\n", encoding="utf-8")
     opts = rp.Options(scenarios=("paper48",), seeds=1, steps=STEPS, out=out, runs=runs,
                       snapshot_steps=(STEPS - 1,), progress=False, readme=readme)
-    for _ in range(2):  # regenerated, not appended
-        rp.reproduce(opts)
+    capsys.readouterr()
+    for _ in range(2):  # regenerated, not appended (the CLI's --readme is this option)
+        assert swarm_main([*argv[:-4], "--snapshot-steps", str(STEPS - 1), "--readme", str(readme), "--quiet"]) == 0
         doc = readme.read_text(encoding="utf-8")
         assert doc.startswith("# title\n\nabove\n\n") and doc.endswith(f"{rp.END}\n\nbelow\n")
         assert doc.count(rp.BEGIN) == doc.count(rp.END) == 1 and "stale" not in doc
