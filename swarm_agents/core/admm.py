@@ -333,8 +333,15 @@ class AdmmAgent:
         if self._ledger is not None:
             self._ledger = self._ledger.rebased(problem)
         self._count = self._streak = 0
-        late = {p: f for p, f in (finals or {}).items()
-                if p in self._slot and p not in self._done and f.done and f.round <= self._round}
+        if finals:
+            self.take_finals(finals)
+
+    def take_finals(self, finals: Mapping[int, AdmmPacket]) -> None:
+        """Final packets of earlier rounds from partners not known to have stopped (robots that became
+        partners in :meth:`rebase` after they stopped: they send nothing more). A final of the current round
+        is not taken here: it comes with the round's packets (:meth:`on_round`)."""
+        late = {p: f for p, f in finals.items()
+                if p in self._slot and p not in self._done and f.done and f.round < self._round}
         if late:
             self._ingest(late, self._round)
 
@@ -524,6 +531,16 @@ class AdmmAgent:
             h = np.concatenate([np.full(2, 2.0 + rho), np.full(2 * m, rho)])
         return LocalQp(h, A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
                        slack_weight=self.cfg.slack_weight)
+
+    def split_half(self, p: int) -> None:
+        """Before :meth:`start`: hold every row shared with partner ``p`` on the half split from the first
+        iteration, as for a partner silent beyond tau_max, without waiting for it (a partner this robot cannot
+        hear this step: docs/algorithms.md, "Rows on a robot's own control")."""
+        if self._iter != 0:
+            raise AdmmProtocolError("split_half() after start()")
+        if p not in self.problem.partners:
+            raise AdmmProtocolError(f"split_half({p}): not a partner")
+        self._to_half(p)
 
     def _to_half(self, p: int) -> None:
         """Replace every row shared with p by its half-split row (3.5, 6.6.4) and forget p's copy and duals."""

@@ -229,7 +229,8 @@ class _StepState:
     admm_needed: frozenset[int] | None = None
     pre_admm_rounds: int = 0  # message rounds before C-ADMM's first (the beacon's excluded)
     tree_live: bool = False  # the tree agreement runs inside the C-ADMM rounds (cfg.tree_overlap)
-    tree_left: set[int] = field(default_factory=set)  # senders whose C-ADMM packet carried no tree message
+    tree_left: dict[int, int] = field(default_factory=dict)  # sender -> first round of a C-ADMM packet without tree
+    tree_round_taken: int = -1  # (overlapped tree) the C-ADMM round whose tree messages were absorbed last
     rows_base: _RowsBase | None = None
     rebased: int = 0
     finals: dict[int, AdmmPacket] = field(default_factory=dict)  # C-ADMM final packets received, by sender
@@ -344,8 +345,10 @@ class AgentCore:
         elif isinstance(ev, AdmmIn):
             pkt = ev.packet
             self._admm_buf[pkt.round][pkt.sender] = pkt
-            if pkt.tree is None or pkt.done:
-                s.tree_left.add(pkt.sender)  # (overlapped tree) it sends no more tree messages this step
+            if pkt.tree is None or pkt.done:  # (overlapped tree) it sends no tree message from this round on
+                first = s.tree_left.get(pkt.sender)
+                if first is None or pkt.round < first:
+                    s.tree_left[pkt.sender] = pkt.round
             if pkt.done:
                 s.finals[pkt.sender] = pkt
 
@@ -543,7 +546,7 @@ class AgentCore:
         if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
             return True
         if s.tree_live:  # tree messages ride in C-ADMM packets: a packet without one says its sender is through
-            gone = s.tree_left | self.lost
+            gone = self._through(s) | self.lost
             if all(j in gone for j in proto.neighbours):
                 return True  # no neighbour will send another tree message
             return proto.complete and proto.sent_complete and all(j in gone for j in proto.waiting_for())
@@ -594,6 +597,9 @@ class AgentCore:
             if self.cfg.admm_warm_duals:
                 warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals, self.warm.splits)
         s.admm = AdmmAgent(self.cfg, local, warm, stop_streak=stop, relaxation=self.cfg.admm_relaxation)
+        for j in self._stale_partners(s):  # not heard this step: no packet of theirs to wait for
+            if j in local.partners:
+                s.admm.split_half(j)
         s.admm.held = s.tree_live = tree_live
         s.phase = "admm"
         s.admm_round = 0
@@ -636,7 +642,15 @@ class AgentCore:
         """Senders whose message of the current round the overlapped tree agreement still waits for."""
         if not s.tree_live or s.tree is None:
             return frozenset()
-        return frozenset(j for j in s.tree.waiting_for() if j not in self.lost and j not in s.tree_left)
+        through = self._through(s)
+        return frozenset(j for j in s.tree.waiting_for() if j not in self.lost and j not in through)
+
+    def _through(self, s: _StepState) -> set[int]:
+        """Senders known, from their packets of rounds up to the current one, to send no more tree messages.
+        Only those rounds count: a sender that runs ahead of us must not change what this round waits for,
+        or the outcome would depend on arrival times (lockstep runs must equal over Zenoh and in memory)."""
+        r = s.admm_round
+        return {j for j, first in s.tree_left.items() if first <= r}
 
     def _tree_step(self, s: _StepState, packets: dict[int, AdmmPacket], older: list[dict[int, AdmmPacket]]) -> None:
         """One round of the overlapped tree agreement from the tree messages in a C-ADMM round's packets (and,
@@ -728,18 +742,26 @@ class AgentCore:
             return self._admm_done(s)
         r = s.admm_round
         got = self._admm_buf.get(r, {})
-        if s.admm_needed is None:
+        if s.admm_needed is None or s.rebased:
+            if s.rebased and s.finals:  # new partners that stopped before we rebased send nothing more
+                agent.take_finals(s.finals)
             s.admm_needed = frozenset(agent.waiting_for()) - self.lost
         pre = 1 + s.pre_admm_rounds  # the beacon and the tree rounds before C-ADMM
         if not (s.admm_needed | self._tree_needed(s)) <= got.keys() and not self._shell_closed(s, "admm", r) \
                 and not self._expired(s) and not self._over_budget(s, pre + r):  # (only the clock, here)
             return []
+        if s.tree_live and s.tree_round_taken != r:
+            s.tree_round_taken = r
+            older = [self._admm_buf.pop(k) for k in sorted(k for k in self._admm_buf if k < r)]
+            rebased = s.rebased
+            self._tree_step(s, got, older)
+            if s.rebased != rebased:  # new rows: this round now waits for the new partners' packets too
+                return self._admm_round(s)
         # a budget spent mid-round stays spent: the check below answers with what came
         s.admm_needed = None
         packets = dict(self._admm_buf.pop(r, {}))
-        older = [self._admm_buf.pop(k) for k in sorted(k for k in self._admm_buf if k < r)]
-        if s.tree_live:
-            self._tree_step(s, packets, older)
+        for k in [k for k in self._admm_buf if k < r]:
+            del self._admm_buf[k]
         if self._over_budget(s, pre + r + 1):  # beacon, tree, r rounds and the final
             s.tree_live = False
             return self._deadline_answer(s, packets)  # this round's gifts count; no further iteration

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import itertools
 import json
 import os
 import re
@@ -113,7 +114,8 @@ _BUNDLES_RE = re.compile(r"sent (\d+) messages in (\d+) bundles.*, unpacked (\d+
     (3, ("--agents-per-process", "3")),  # processes of 3, 3 and 2 robots, bundling
     (3, ("--agents-per-process", "7")),  # a bundling 7-robot process and a single robot (unpacks only)
     (3, ("--agents-per-process", "3", "--no-bundle")),
-], ids=["packed-3", "mixed-7-1", "no-bundle"])
+    (3, ("--agents-per-process", "3", "--control", "tree_overlap=true")),  # the tree inside the C-ADMM rounds
+], ids=["packed-3", "mixed-7-1", "no-bundle", "packed-3-overlap"])
 def test_lockstep_over_zenoh_equals_the_in_memory_run(tmp_path: Path, seed: int, layout: tuple[str, ...]) -> None:
     zen = tmp_path / "zenoh"
     done = run_zenoh(zen, "--scenario", "small8", "--steps", "30", "--seed", str(seed), *layout)
@@ -127,8 +129,9 @@ def test_lockstep_over_zenoh_equals_the_in_memory_run(tmp_path: Path, seed: int,
     else:  # bursts did form (fewer bundles than messages), and every bundled message was unpacked somewhere
         assert 0 < sum(b[1] for b in bundles.values()) < sent <= unpacked, bundles
     mem = tmp_path / "memory"
+    control = [a for k, v in itertools.pairwise(layout) if k == "--control" for a in (k, v)]
     mdone = swarm("run", "--transport", "memory", "--scenario", "small8", "--steps", "30", "--seed", str(seed),
-                  "--out", str(mem), "--quiet")
+                  "--out", str(mem), "--quiet", *control)
     assert mdone.returncode == 0, mdone.stderr
     sz, sm = (json.loads((d / "summary.json").read_text()) for d in (zen, mem))
     np.testing.assert_allclose(np.array(sz["final_positions"]), np.array(sm["final_positions"]), rtol=0, atol=1e-9)
@@ -136,7 +139,7 @@ def test_lockstep_over_zenoh_equals_the_in_memory_run(tmp_path: Path, seed: int,
     assert len(rz) == len(rm) == 30
     for a, b in zip(rz, rm, strict=True):
         assert {k: a[k] for k in METRIC_COLUMNS} == {k: b[k] for k in METRIC_COLUMNS}, a["step"]
-    assert sz["round_deadlines_fired"] == 0
+    assert sz["round_deadlines_fired"] == sm["round_deadlines_fired"] == 0
 
 
 def test_central_planner_process_equals_its_in_memory_run(tmp_path: Path) -> None:

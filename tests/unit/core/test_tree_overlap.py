@@ -29,7 +29,8 @@ from ._lockstep import CountingCore, assert_certified_rows_hold, rounds_used, ru
 N_ROBOTS = 48
 
 
-def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = None):  # type: ignore[no-untyped-def]
+def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = None,  # type: ignore[no-untyped-def]
+           order: random.Random | None = None):
     scenario = load_scenario("paper48").with_overrides(robots=N_ROBOTS, steps=1)
     cfg = dataclasses.replace(control_config(scenario), tree_overlap=overlap)
     if max_iter is not None:
@@ -45,7 +46,7 @@ def _step0(seed: int, overlap: bool, drop: float = 0.0, max_iter: int | None = N
         return pub.kind != "beacon" and rng.random() < drop
 
     cmds, now = run_step(cores, 0, first, dict(enumerate(neighbors_of(world.radio_links(), N_ROBOTS))),
-                         lose=lose if drop > 0 else None)
+                         lose=lose if drop > 0 else None, rng=order)
     assert now == 0  # every round was closed by arrivals or known losses: no deadline fired
     return cmds, cores, world, obs, cfg
 
@@ -83,6 +84,23 @@ def test_overlapped_agreement_gives_the_central_tree_in_fewer_rounds(seed: int) 
         u = np.array([cmds[r].u for r in range(N_ROBOTS)])
         err = np.hypot(*(u - star.u).T)
         assert np.median(err) <= 0.006 and err.max() <= 0.06
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_a_lockstep_step_does_not_depend_on_the_order_messages_arrive_in(overlap: bool) -> None:
+    """Perfect channel: whatever the order and batching in which the robots get their messages (a robot whose
+    partners do not wait for it runs rounds ahead, and its later packets can reach a neighbour before that
+    neighbour closes the current round), every robot's command, tree and round count are the same, bit for
+    bit. This is what makes a lockstep run over Zenoh equal the in-memory one. Reference: the same step
+    delivered one message per robot in turn."""
+    ref, ref_cores, *_ = _step0(3, overlap=overlap)
+    for order in (11, 12, 13):
+        got, got_cores, *_ = _step0(3, overlap=overlap, order=random.Random(order))
+        for r in range(N_ROBOTS):
+            assert np.array_equal(got[r].u, ref[r].u), (order, r, got[r].u, ref[r].u)
+            assert got_cores[r].prev_tree == ref_cores[r].prev_tree
+            assert got[r].diag["step_rounds"] == ref[r].diag["step_rounds"], (order, r)
+            assert got[r].diag["tree_rebased"] == ref[r].diag["tree_rebased"], (order, r)
 
 
 @pytest.mark.parametrize(("seed", "drop", "max_iter"), [(3, 0.2, None), (4, 0.4, None), (5, 0.2, 4)])
