@@ -58,7 +58,7 @@ from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
 from sim_server.metrics import StepMetrics
-from sim_server.rundir import StepExtras
+from sim_server.rundir import OLD_CSV_COLUMNS, StepExtras
 from sim_server.scenario import Scenario, group_of
 
 if TYPE_CHECKING:
@@ -490,6 +490,7 @@ def recording_path(path: Path | str) -> Path:
 
 
 def _metrics_of(d: Mapping[str, Any]) -> dict[str, Any]:
+    d = {OLD_CSV_COLUMNS.get(k, k): v for k, v in d.items()}  # an older recording's names (messages_dropped)
     out: dict[str, Any] = {}
     for name, kind in _METRIC_SCALARS + _EXTRA_SCALARS:
         v = d[name]

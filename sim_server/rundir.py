@@ -5,8 +5,9 @@ directory", where every column and key is described).
 ``summarize`` is the pure reduction of the per-step metrics and the runner's per-step extras into the
 summary dictionary; ``load_metrics_csv`` reads a CSV back into typed rows (for ``report``).
 
-Conventions: per-step ``messages_dropped`` is the count of that step (the summary sums it); the summary's
-``collisions`` is the number of (pair, step) collision events summed over steps; non-finite floats are
+Conventions: per-step ``missing_commands`` is the count of that step (the summary sums it; ``messages_dropped``
+is its deprecated alias there, and the old name of the CSV column, which ``load_metrics_csv`` still reads); the
+summary's ``collisions`` is the number of (pair, step) collision events summed over steps; non-finite floats are
 written to JSON as null. The MCAP recording is written elsewhere.
 """
 
@@ -30,14 +31,16 @@ from sim_server.metrics import StepMetrics
 
 CSV_COLUMNS = ("step", "safety_margin", "robot_margin", "obstacle_margin", "lambda2", "lambda2_min_subgroup",
                "perturbation", "task_distance", "tree_edges", "infeasible_robots", "admm_iterations_max",
-               "step_wall_s", "messages_dropped")
+               "step_wall_s", "missing_commands")
+OLD_CSV_COLUMNS = {"messages_dropped": "missing_commands"}
+"""Old metrics.csv column name -> its current name (read by ``load_metrics_csv``, never written)."""
 SUMMARY_KEYS = ("scenario", "method", "transport", "seed", "n_robots", "steps_completed",
                 "min_safety_margin", "min_robot_margin", "min_obstacle_margin", "collisions", "min_lambda2",
                 "min_lambda2_subgroup",
                 "disconnected_steps", "final_task_distance", "mean_perturbation", "infeasible_steps",
                 "admm_iterations_median", "admm_iterations_max", "tree_rounds_median", "step_wall_s_median",
-                "messages_sent", "messages_dropped", "bad_messages_dropped", "final_positions",
-                "steps_negative_margin", "min_robot_distance_m", "min_obstacle_distance_m")
+                "messages_sent", "missing_commands", "messages_dropped", "bad_messages_dropped",
+                "final_positions", "steps_negative_margin", "min_robot_distance_m", "min_obstacle_distance_m")
 DISCONNECTED_TOL = 1e-9
 
 
@@ -50,7 +53,8 @@ class StepExtras:
     admm_iterations_max: int = 0
     tree_rounds: int = 0
     step_wall_s: float = 0.0
-    messages_dropped: int = 0
+    missing_commands: int = 0
+    """Live robots whose command did not arrive by the step deadline (u = 0 was applied)."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -89,7 +93,7 @@ class MetricsRow:
     infeasible_robots: int
     admm_iterations_max: int
     step_wall_s: float
-    messages_dropped: int
+    missing_commands: int
 
     @staticmethod
     def of(m: StepMetrics, extras: StepExtras) -> MetricsRow:
@@ -100,7 +104,7 @@ class MetricsRow:
                           task_distance=m.task_distance, tree_edges=extras.tree_edges,
                           infeasible_robots=extras.infeasible_robots,
                           admm_iterations_max=extras.admm_iterations_max, step_wall_s=extras.step_wall_s,
-                          messages_dropped=extras.messages_dropped)
+                          missing_commands=extras.missing_commands)
 
 
 def _json_safe(v: Any) -> Any:
@@ -196,6 +200,7 @@ def summarize(metrics: Sequence[StepMetrics], extras: Sequence[StepExtras], meta
     def disconnected(m: StepMetrics) -> bool:
         return m.lambda2 <= DISCONNECTED_TOL or m.lambda2_min_subgroup <= DISCONNECTED_TOL
 
+    missing_commands = sum(e.missing_commands for e in extras)
     out: dict[str, object] = {
         "scenario": meta.scenario, "method": meta.method, "transport": meta.transport, "seed": meta.seed,
         "n_robots": meta.n_robots, "steps_completed": len(metrics),
@@ -214,7 +219,8 @@ def summarize(metrics: Sequence[StepMetrics], extras: Sequence[StepExtras], meta
         "tree_rounds_median": _median([e.tree_rounds for e in extras]),
         "step_wall_s_median": _median([e.step_wall_s for e in extras]),
         "messages_sent": meta.messages_sent,
-        "messages_dropped": sum(e.messages_dropped for e in extras),
+        "missing_commands": missing_commands,
+        "messages_dropped": missing_commands,  # deprecated alias of missing_commands (until the next release)
         "bad_messages_dropped": meta.bad_messages_dropped,
         "final_positions": np.asarray(final_positions, dtype=np.float64).reshape(-1, 2).tolist(),
         "steps_negative_margin": sum(1 for m in metrics if m.safety_margin < 0),
@@ -226,14 +232,16 @@ def summarize(metrics: Sequence[StepMetrics], extras: Sequence[StepExtras], meta
 
 
 def load_metrics_csv(path: Path | str) -> list[MetricsRow]:
-    """Read metrics.csv back into rows; ValueError (one line, naming the file) if it is malformed."""
+    """Read metrics.csv back into rows; ValueError (one line, naming the file) if it is malformed.
+
+    A file of an older version, with a column of ``OLD_CSV_COLUMNS`` under its old name, is read the same."""
     p = Path(path)
     types = {f.name: f.type for f in dataclasses.fields(MetricsRow)}
     rows: list[MetricsRow] = []
     with open(p, newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
-        if header is None or tuple(header) != CSV_COLUMNS:
+        if header is None or tuple(OLD_CSV_COLUMNS.get(c, c) for c in header) != CSV_COLUMNS:
             raise ValueError(f"{p}: header must be {','.join(CSV_COLUMNS)}, got {header}")
         for line, rec in enumerate(reader, start=2):
             if len(rec) != len(CSV_COLUMNS):

@@ -251,7 +251,7 @@ class SimServer:
             admm_iterations_max=int(max((d.get("admm_iterations", 0) for d in diags.values()), default=0)),
             tree_rounds=int(max((d.get("tree_rounds", 0) for d in diags.values()), default=0)),
             step_wall_s=time.perf_counter() - t0,
-            messages_dropped=len(missing),
+            missing_commands=len(missing),
         )
         edges = tuple(sorted({(min(a, b), max(a, b)) for c in cmds.values() for a, b in c.edges}))
         if self.writer is not None:
@@ -280,7 +280,8 @@ class SimServer:
                                            "tree_rounds": float(extras.tree_rounds),
                                            "tree_edges": float(extras.tree_edges),
                                            "infeasible_robots": float(extras.infeasible_robots),
-                                           "messages_dropped": float(extras.messages_dropped)},
+                                           # the wire keeps this name (docs/wire.md): missing commands
+                                           "messages_dropped": float(extras.missing_commands)},
                                   status="running")
         payload = codec.encode(telemetry)
         await self.transport.publish(keyexpr.telemetry_step(self.ns), payload, QoS.TELEMETRY)

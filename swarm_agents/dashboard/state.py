@@ -49,7 +49,7 @@ STATUSES: Final = ("no data", "running", "finished", "disconnected")
 FINISHED_WORDS: Final = frozenset({"finished", "done", "stopped", "ended", "complete"})
 
 ROW_KEYS: Final = ("safety_margin", "lambda2", "lambda2_min_subgroup", "perturbation", "task_distance",
-                   "collisions", "admm_iterations", "tree_rounds", "messages_dropped", "tree_edges",
+                   "collisions", "admm_iterations", "tree_rounds", "missing_commands", "tree_edges",
                    "infeasible_robots")
 """Per-step quantities of a history row from the run (None where the run does not report them). Every row also
 has ``bad_telemetry``: the malformed telemetry this dashboard dropped since the previous step."""
@@ -57,12 +57,13 @@ has ``bad_telemetry``: the malformed telemetry this dashboard dropped since the 
 _ALIASES: Final[Mapping[str, tuple[str, ...]]] = {
     "admm_iterations": ("admm_iterations_max", "admm_iterations"),
     "tree_rounds": ("tree_rounds_max", "tree_rounds"),
-    "messages_dropped": ("messages_dropped", "dropped_messages"),
+    "missing_commands": ("messages_dropped", "dropped_messages"),
 }
-"""Row key -> the metric names (in preference order) a sim may publish it under."""
+"""Row key -> the metric names (in preference order) a sim may publish it under (the wire's ``messages_dropped``
+counts missing commands, docs/wire.md)."""
 
 _AGENT_MAX: Final[Mapping[str, str]] = {"admm_iterations": "admm_iterations", "tree_rounds": "tree_rounds"}
-_AGENT_SUM: Final[Mapping[str, str]] = {"messages_dropped": "messages_dropped", "infeasible_robots": "infeasible"}
+_AGENT_SUM: Final[Mapping[str, str]] = {"missing_commands": "messages_dropped", "infeasible_robots": "infeasible"}
 _AGENT_STEPS: Final = 256
 
 

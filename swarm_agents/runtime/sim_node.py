@@ -165,7 +165,6 @@ async def _run(p: Prepared, zt: Transport, net: NetOptions, ns: str, up_s: float
         "messages_dropped_fault": counters["host_fault_dropped"],
         "bad_messages_dropped": sim.drops.total + counters["host_bad_dropped"],
         "sim_drops_by_reason": sim.drops.counts(),  # run.finish adds the agents' (host_drop_<reason>)
-        "missing_commands": sim.stats.missing_commands,
         "extra": {"swarm_up_s": up_s, "namespace": ns, **agent_memory(records), **run_info,
                   "robot_events": [e.as_dict() for e in sim.stats.robot_events],
                   "robots_lost_during_step": sim.stats.lost_during_step},

@@ -45,7 +45,7 @@ STEPS_48 = 20
 the 850 s budget): 20 of the 250 steps keep it ~5 min."""
 METRIC_COLUMNS = ("safety_margin", "robot_margin", "obstacle_margin", "lambda2", "lambda2_min_subgroup",
                   "perturbation", "task_distance", "tree_edges", "infeasible_robots", "admm_iterations_max",
-                  "messages_dropped")  # every column but the wall time
+                  "missing_commands")  # every column but the wall time
 
 
 @contextlib.contextmanager

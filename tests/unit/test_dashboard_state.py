@@ -190,7 +190,7 @@ def test_missing_metrics_are_none_and_known_aliases_are_read() -> None:
     state.on_sample(STEP_KEY, telemetry(1, metrics={"admm_iterations_max": 17.0, "tree_rounds": 3.0,
                                                     "messages_dropped": 2.0}), 0.1)
     row = state.snapshot(0.1)["rows"][1]
-    assert (row["admm_iterations"], row["tree_rounds"], row["messages_dropped"]) == (17.0, 3.0, 2.0)
+    assert (row["admm_iterations"], row["tree_rounds"], row["missing_commands"]) == (17.0, 3.0, 2.0)
 
 
 def test_agent_telemetry_fills_iterations_and_rounds_of_its_step() -> None:
@@ -203,7 +203,7 @@ def test_agent_telemetry_fills_iterations_and_rounds_of_its_step() -> None:
     late = codec.encode(AgentTelemetry(rid=3, step=0, diag={"admm_iterations": 12}))
     state.on_sample(keyexpr.telemetry_agent(NS, 3), late, 0.0)  # after its step's telemetry: still folded in
     row = state.last_row()
-    assert (row["admm_iterations"], row["tree_rounds"], row["messages_dropped"]) == (12.0, 3.0, 3.0)
+    assert (row["admm_iterations"], row["tree_rounds"], row["missing_commands"]) == (12.0, 3.0, 3.0)
     assert state.info(0.0)["agents_reporting"] == 4
 
 

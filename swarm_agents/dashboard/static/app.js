@@ -23,7 +23,7 @@ const CHARTS = [
              { key: "tree_rounds", label: "tree rounds", color: "#4b5563" }] },
   { id: "dropped", title: "Dropped messages per step", zero: true, integer: true,
     help: "Commands the sim did not get in time (run telemetry) and malformed telemetry this dashboard dropped",
-    series: [{ key: "messages_dropped", label: "missing commands", color: "#dc2626" },
+    series: [{ key: "missing_commands", label: "missing commands", color: "#dc2626" },
              { key: "bad_telemetry", label: "malformed telemetry", color: "#f59e0b" }] },
 ];
 const TRAIL_MAX = 40;

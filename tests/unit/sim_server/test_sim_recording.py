@@ -71,7 +71,7 @@ def simulate(steps: int, seed: int) -> list[tuple[StepRecord, bytes]]:
         extras = StepExtras(tree_edges=len(edges), admm_iterations_max=max(int(d["admm_iterations"])
                                                                           for d in diags.values()),
                             tree_rounds=max(int(d["tree_rounds"]) for d in diags.values()),
-                            step_wall_s=float(rng.uniform(1e-3, 1e-2)), messages_dropped=len(missing))
+                            step_wall_s=float(rng.uniform(1e-3, 1e-2)), missing_commands=len(missing))
         rec = StepRecord(k, before, after, obs.measured, obs.targets, u, u_nom, m, extras, edges, diags, missing)
         tel = StepTelemetry(step=k, truth=after, measured=obs.measured, groups=tuple(int(g) for g in world.group),
                             edges=edges, targets=obs.targets, metrics={"lambda2": float(m.lambda2)})
@@ -343,6 +343,28 @@ def test_non_finite_metrics_are_written_as_null_and_read_back_as_nan(tmp_path: P
     assert doc["safety_margin"] is None and doc["lambda2"] is None
     [step] = read_steps(path)
     assert math.isnan(step["metrics"]["safety_margin"]) and math.isnan(step["metrics"]["lambda2"])
+
+
+def test_an_old_recording_with_messages_dropped_reads_as_missing_commands(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """``/sim/metrics`` of a recording written before the rename names the count ``messages_dropped``."""
+    import sim_server.recording as recording
+
+    new_json = recording._metrics_json
+
+    def old_json(m: Any, extras: StepExtras) -> dict[str, object]:
+        doc = new_json(m, extras)
+        doc["messages_dropped"] = doc.pop("missing_commands")
+        return doc
+
+    monkeypatch.setattr(recording, "_metrics_json", old_json)
+    path, steps = tmp_path / "old.mcap", simulate(5, seed=3)
+    record(path, steps, 3)
+    with open(path, "rb") as f:
+        assert all("messages_dropped" in json.loads(m.data)
+                   for _, _, m in make_reader(f).iter_messages(topics=["/sim/metrics"]))
+    got = [s["metrics"]["missing_commands"] for s in read_steps(path)]
+    assert got == [r.extras.missing_commands for r, _ in steps] == [0, 0, 0, 1, 0]
 
 
 def test_recorder_refuses_misuse(tmp_path: Path) -> None:

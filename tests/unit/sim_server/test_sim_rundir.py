@@ -30,7 +30,7 @@ EXPECTED_SUMMARY = {
     "min_robot_margin", "min_obstacle_margin", "collisions", "min_lambda2", "min_lambda2_subgroup",
     "disconnected_steps", "final_task_distance", "mean_perturbation", "infeasible_steps",
     "admm_iterations_median", "admm_iterations_max", "tree_rounds_median", "step_wall_s_median",
-    "messages_sent", "messages_dropped", "bad_messages_dropped", "final_positions",
+    "messages_sent", "missing_commands", "messages_dropped", "bad_messages_dropped", "final_positions",
     "steps_negative_margin", "min_robot_distance_m", "min_obstacle_distance_m",
 }
 
@@ -46,7 +46,7 @@ def simulate(steps: int, seed: int = 0) -> tuple[list[StepMetrics], list[StepExt
         world.advance(u)
         metrics.append(evaluate(spec, world.step, world.positions, world.targets(), u, u_nom))
         extras.append(StepExtras(tree_edges=7, infeasible_robots=k % 2, admm_iterations_max=10 + k,
-                                 tree_rounds=3 + k, step_wall_s=0.01 * (k + 1), messages_dropped=k))
+                                 tree_rounds=3 + k, step_wall_s=0.01 * (k + 1), missing_commands=k))
     return metrics, extras, world.positions
 
 
@@ -70,7 +70,8 @@ def test_csv_round_trip_and_summary_keys(tmp_path: Path) -> None:
     assert summary["final_task_distance"] == metrics[-1].task_distance
     assert summary["mean_perturbation"] == pytest.approx(sum(m.perturbation for m in metrics) / 3)
     assert summary["infeasible_steps"] == 1
-    assert (summary["admm_iterations_max"], summary["messages_dropped"]) == (12, 3)
+    assert (summary["admm_iterations_max"], summary["missing_commands"]) == (12, 3)
+    assert summary["messages_dropped"] == summary["missing_commands"]  # the deprecated alias
     assert (summary["admm_iterations_median"], summary["tree_rounds_median"]) == (11.0, 4.0)
     assert summary["step_wall_s_median"] == pytest.approx(0.02)
     assert (summary["messages_sent"], summary["bad_messages_dropped"]) == (123, 2)
@@ -116,6 +117,19 @@ def test_non_finite_values_become_json_null(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "summary.json").read_text())["min_lambda2_subgroup"] is None
     row = load_metrics_csv(tmp_path / "metrics.csv")[0]
     assert math.isnan(row.lambda2_min_subgroup) and math.isinf(row.obstacle_margin)
+
+
+def test_an_old_csv_with_the_messages_dropped_column_is_read(tmp_path: Path) -> None:
+    """A run directory written before the rename (column ``messages_dropped``) reads as it did."""
+    metrics, extras, _ = simulate(3)
+    with RunDirWriter(tmp_path / "new") as writer:
+        written = [writer.write_step(m, e) for m, e in zip(metrics, extras, strict=True)]
+    header, *rows = (tmp_path / "new" / "metrics.csv").read_text().splitlines()
+    assert header.endswith(",missing_commands")
+    old = tmp_path / "old.csv"
+    old.write_text("\n".join([header.removesuffix("missing_commands") + "messages_dropped", *rows]) + "\n")
+    assert load_metrics_csv(old) == written
+    assert [r.missing_commands for r in load_metrics_csv(old)] == [0, 1, 2]
 
 
 def test_malformed_csv_is_rejected(tmp_path: Path) -> None:
