@@ -12,9 +12,12 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 RowFamily = Literal["certified", "faithful", "deterministic"]
+ROW_FAMILIES: tuple[RowFamily, ...] = get_args(RowFamily)
+"""The row families by name (``ControlConfig.rows``, ``MethodSpec.conn_rows``); their builders are the one table
+``core.problem.FAMILIES``."""
 Estimator = Literal["raw", "kalman"]
 AdmmVariant = Literal["one-exchange", "two-exchange"]
 LocalSolver = Literal["daqp", "osqp"]
@@ -321,8 +324,8 @@ class ControlConfig:
             _pos(name, float(getattr(self, name)))
         for name in ("admm_delta_mps", "admm_eps_abs", "admm_eps_rel", "los_radius_m"):
             _pos(name, float(getattr(self, name)), zero_ok=True)
-        if self.rows not in ("certified", "faithful", "deterministic"):
-            raise ConfigError(f"rows: must be certified, faithful or deterministic, got {self.rows!r}")
+        if self.rows not in ROW_FAMILIES:
+            raise ConfigError(f"rows: must be one of {', '.join(ROW_FAMILIES)}, got {self.rows!r}")
         if self.graph not in GRAPH_READINGS:
             raise ConfigError(f"graph: must be measured-and-heard or measured, got {self.graph!r}")
         if self.estimator not in ("raw", "kalman"):

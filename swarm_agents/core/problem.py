@@ -18,14 +18,14 @@ R_c keep their connectivity rows only (9a).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import barrier, graph
-from .config import ControlConfig, MethodSpec
+from .config import ROW_FAMILIES, ControlConfig, MethodSpec, RowFamily
 from .tree import Edge
 
 F = NDArray[np.float64]
@@ -68,18 +68,33 @@ def tree_eligible(cfg: ControlConfig, x_hat: F, edges: Sequence[Edge]) -> list[E
     return [e for e, b in zip(edges, blocked.tolist(), strict=True) if not b]
 
 
-def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None = None,
-              uj: F | None = None) -> tuple[F, F, F]:
-    """Unnormalised connectivity rows of m pairs: (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1.
+PairRows = tuple[F, F, F]
 
-    ``ui``, ``uj`` (m,2) are the pairs' nominal controls, which ``cfg.conn_split = "optimal"`` needs to choose
-    each C-BOX split (docs/algorithms.md, "Optimal composition"); the other rows do not use them.
-    """
+
+@dataclass(frozen=True)
+class Family:
+    """The builders of one row family (docs/algorithms.md, "Safety rows", "Obstacle rows", "Connectivity rows",
+    "Faithful and deterministic rows"), on m pairs / k robot-obstacle pairs at once, unnormalised."""
+
+    safety: Callable[[ControlConfig, MethodSpec, F, F, F, F], PairRows]
+    """(cfg, spec, xi, xj, Si, Sj) -> (m,2), (m,2), (m,)."""
+    obstacle: Callable[[ControlConfig, MethodSpec, F, F, F], tuple[F, F]]
+    """(cfg, spec, xi, Si, xo) -> a (k,2), b (k,)."""
+    connectivity: Callable[[ControlConfig, MethodSpec, F, F, F, F, F | None, F | None], PairRows]
+    """(cfg, spec, xi, xj, Si, Sj, ui, uj) -> (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1."""
+
+
+def _slin(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> PairRows:
+    return barrier.slin(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, use_z=spec.safety_z)
+
+
+def _olin(cfg: ControlConfig, spec: MethodSpec, xi: F, Si: F, xo: F) -> tuple[F, F]:
+    return barrier.olin(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, use_z=spec.safety_z)
+
+
+def _cbox(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None,
+          uj: F | None) -> PairRows:
     margin = cfg.cbox_discrete_margin
-    if spec.conn_rows == "deterministic":
-        return barrier.cdet(xi, xj, cfg.r_comm_m, cfg.gamma_c, margin)
-    if spec.conn_rows == "faithful":
-        return barrier.faithful_connectivity(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, margin)
     if cfg.conn_split == "fixed":
         return barrier.cbox(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c, cfg.eps_split, margin)
     if ui is None or uj is None:
@@ -89,11 +104,46 @@ def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, 
     return ai, aj, b
 
 
-def safety_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> tuple[F, F, F]:
+def _cdet(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None,
+          uj: F | None) -> PairRows:
+    return barrier.cdet(xi, xj, cfg.r_comm_m, cfg.gamma_c, cfg.cbox_discrete_margin)
+
+
+def _faithful_safety(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> PairRows:
+    return barrier.faithful_safety(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, cfg.quirk2r)
+
+
+def _faithful_obstacle(cfg: ControlConfig, spec: MethodSpec, xi: F, Si: F, xo: F) -> tuple[F, F]:
+    return barrier.faithful_obstacle(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, cfg.quirk2r)
+
+
+def _faithful_conn(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None,
+                   uj: F | None) -> PairRows:
+    return barrier.faithful_connectivity(xi, xj, Si, Sj, cfg.r_comm_m, cfg.gamma_c, cfg.sigma_c,
+                                         cfg.cbox_discrete_margin)
+
+
+FAMILIES: Mapping[RowFamily, Family] = {
+    "certified": Family(_slin, _olin, _cbox),
+    "faithful": Family(_faithful_safety, _faithful_obstacle, _faithful_conn),
+    "deterministic": Family(_slin, _olin, _cdet),  # MCCST: the certain connectivity rows (safety: spec.safety_z)
+}
+assert tuple(FAMILIES) == ROW_FAMILIES
+
+
+def conn_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F, ui: F | None = None,
+              uj: F | None = None) -> PairRows:
+    """Unnormalised connectivity rows of m pairs: (m,k,2), (m,k,2), (m,k); k = 4 (C-BOX) or 1.
+
+    ``ui``, ``uj`` (m,2) are the pairs' nominal controls, which ``cfg.conn_split = "optimal"`` needs to choose
+    each C-BOX split (docs/algorithms.md, "Optimal composition"); the other rows do not use them.
+    """
+    return FAMILIES[spec.conn_rows].connectivity(cfg, spec, xi, xj, Si, Sj, ui, uj)
+
+
+def safety_rows(cfg: ControlConfig, spec: MethodSpec, xi: F, xj: F, Si: F, Sj: F) -> PairRows:
     """Unnormalised safety rows of m pairs: (m,2), (m,2), (m,)."""
-    if spec.conn_rows == "faithful":
-        return barrier.faithful_safety(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, cfg.quirk2r)
-    return barrier.slin(xi, xj, Si, Sj, cfg.r_safe_m, cfg.gamma_s, cfg.sigma_s, use_z=spec.safety_z)
+    return FAMILIES[spec.conn_rows].safety(cfg, spec, xi, xj, Si, Sj)
 
 
 def obstacle_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F,
@@ -109,10 +159,7 @@ def obstacle_rows(cfg: ControlConfig, spec: MethodSpec, x_hat: F, cov: F,
     keep = dx[:, 0] * dx[:, 0] + dx[:, 1] * dx[:, 1] <= cfg.obstacle_filter_m ** 2
     rid, xo, xi = rid[keep], xo[keep], xi[keep]
     Si = cov[rid]
-    if spec.conn_rows == "faithful":
-        a, b = barrier.faithful_obstacle(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, cfg.quirk2r)
-    else:
-        a, b = barrier.olin(xi, Si, xo, cfg.r_obs_m, cfg.gamma_o, cfg.sigma_o, use_z=spec.safety_z)
+    a, b = FAMILIES[spec.conn_rows].obstacle(cfg, spec, xi, Si, xo)
     a_n, _, b_n = barrier.normalize(a, None, b)
     return rid, a_n, b_n
 
