@@ -103,12 +103,17 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
 
 
 @CENTRAL
-def test_mccst_without_uncertainty_is_reported(runs: Path) -> None:
-    """The paper says MCCST disconnects; we record what it does on seed 0 (asserted only to be a full run)."""
-    summary, _ = _run(runs, method="mccst", seed=0)
-    assert summary["steps_completed"] == 250
-    print(f"\nmccst seed 0: disconnected steps {summary['disconnected_steps']}, min lambda2 "
-          f"{summary['min_lambda2']:.4f}, min margin {summary['min_safety_margin']:.4f}")
+def test_mccst_without_uncertainty_disconnects_where_central_lct_does_not(runs: Path) -> None:
+    """The paper's claim (Fig. 2f): the tree built without the uncertainty loses connectivity. Seed 0, paper48,
+    graded by the sim from the truth: MCCST has steps with lambda2 = 0 (and collides: its safety rows ignore
+    the noise), central-lct on the same seed none."""
+    summary, rows = _run(runs, method="mccst", seed=0)
+    central, central_rows = _run(runs, method="central-lct", seed=0)
+    assert summary["steps_completed"] == len(rows) == 250
+    # lambda2 is exactly 0.0 on a disconnected graph (a components pass decides it before any eigensolver)
+    assert summary["disconnected_steps"] == sum(1 for r in rows if 0.0 in (r.lambda2, r.lambda2_min_subgroup)) > 0
+    assert summary["collisions"] > 0 and central["collisions"] == 0
+    assert central["disconnected_steps"] == 0 and _connected_every_step(central_rows)
 
 
 @pytest.mark.xdist_group("closed-loop-dec-lct-kf")

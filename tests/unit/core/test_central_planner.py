@@ -15,9 +15,6 @@ from swarm_agents.core.config import ControlConfig
 
 from . import _reference as ref
 
-# See test_qp_reference.py: qp.py's osqp solve() call warns; that defect is pinned there.
-pytestmark = pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning")
-
 N = 12
 ALPHA = 0.5
 BIG_W = 1e3  # > sum |w|: puts every inter-group edge after every intra-group edge (4.3)

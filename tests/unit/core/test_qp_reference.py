@@ -18,12 +18,6 @@ from swarm_agents.core.tree import lct
 
 from . import _reference as ref
 
-# qp.py calls osqp's solve() without raise_error, which warns (PendingDeprecationWarning) on osqp >= 1.0 and
-# errors under the project's filterwarnings = error. That defect is pinned by
-# test_central_qp_solve_emits_no_warnings; the numerical tests below ignore exactly that warning.
-OSQP_RAISE_ERROR_WARNING = "ignore:The default value of raise_error:PendingDeprecationWarning"
-pytestmark = pytest.mark.filterwarnings(OSQP_RAISE_ERROR_WARNING)
-
 ALPHA = 0.5
 GRID = {4: (2, 2), 12: (4, 3), 48: (8, 6)}
 
