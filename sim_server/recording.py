@@ -34,6 +34,9 @@ steps whose ``/sim/metrics`` record is whole; a closed file is read the same way
 Anything else that does not parse (bad magic, garbage inside a record) is a ``RecordingError``.
 
 Kept out: the run-directory files (``rundir``), republishing (``replay``), any transport.
+
+Why one module past 400 lines: the writer and the reader of one file format are kept together so that they agree
+(the reader's tests write with the writer).
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ sector assignment of robots to subgroups and within-group ranks, the task target
 
 Kept out: the ``[control]`` table is passed through untouched (the robot side parses it), and nothing
 here draws random numbers or knows about time, processes or transports.
+
+Why one module past 400 lines: every scenario field is documented where it is defined, which is most of its length.
 """
 
 from __future__ import annotations

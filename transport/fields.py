@@ -7,6 +7,9 @@ caller can fall back to the full checks, which name the fault. Limits (``MAX_*``
 ``REASONS`` are part of the wire contract.
 
 Kept out: the message classes (``messages``), msgpack (``codec``).
+
+Why one module past 400 lines: one checker per wire field type, and the fast paths beside the full checks they must
+agree with (tests/unit/transport compare them).
 """
 
 from __future__ import annotations

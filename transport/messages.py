@@ -18,6 +18,9 @@ Representation (decided once, for the consumers' convenience):
 
 Equality (``==``) compares field values (arrays with ``numpy.array_equal``); messages are not hashable.
 The field checkers live in :mod:`fields`. Kept out: msgpack itself, size limits, sender and step checks (``codec``).
+
+Why one module past 400 lines: the wire contract is one set of message classes, one per message, beside each other
+so that versions and field rules stay consistent (docs/wire.md).
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ Use from pytest::
 
 ``CHECKS`` is the transport contract of ``transport.base``; ``FAULT_CHECKS`` pin what ``FaultyTransport``
 does over a given pair. Kept out: anything specific to one implementation.
+
+Why one module past 400 lines: the conformance suite is one list of checks that every ``Transport`` must pass; it is
+test code shipped with the package.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ subscriber, token and publisher first, then closes the session in a daemon threa
 ``ZenohSettings.close_timeout_s`` (``session.close`` has been seen to block for seconds under loss).
 
 ``open_router`` runs a Python session in ``mode: "router"`` for ``swarm router``.
+
+Why one module past 400 lines: it is the only module that imports zenoh (the boundary the import-linter contracts
+keep), so every Zenoh call and its thread hand-off live here.
 """
 
 from __future__ import annotations

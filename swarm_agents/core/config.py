@@ -4,6 +4,9 @@ Loaded once at the edge from a scenario's ``[control]`` table plus CLI overrides
 explicitly. Everything here is a frozen dataclass validated at construction; nothing reads the
 environment. World facts the robot side needs (time step, radio range, obstacle map) are part of the
 config because a real robot would be configured with them too.
+
+Why one module past 400 lines: every field is documented where it is defined (meaning, unit, default, range,
+readers), which is most of its length.
 """
 
 from __future__ import annotations

@@ -35,6 +35,9 @@ is such a reading by design: dec-lct refuses ``graph = "measured"`` (a robot can
 never hears; docs/algorithms.md, "The communication graph"), so only the central methods run it.
 
 Kept out: running anything and reading files (``reproduce`` does both).
+
+Why one module past 400 lines: every claim's rule sits beside the others in one table, so a reader checks a verdict
+against the rule in one place.
 """
 
 from __future__ import annotations

@@ -23,6 +23,9 @@ Outputs, all regenerated on every invocation (the files of an earlier one are re
 ``fig3_<scenario>.png`` (Fig. 3: per label the mean over seeds and the min-max band), ``README.md`` (per
 scenario the claims table of :mod:`claims` and a per-label summary table, mean ± sample sd over seeds) and
 ``results.json`` (the same numbers).
+
+Why one module past 400 lines: planning, running and writing the results share the ``Job`` and ``Variant`` types and
+the output layout; split, each part would import the other two.
 """
 
 from __future__ import annotations
