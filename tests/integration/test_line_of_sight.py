@@ -4,18 +4,18 @@ What is checked, step by step, from the recording (true positions, each robot's 
 tree edges, the tree-fallback diagnostics): an edge whose TRUE segment a post blocks (the radio cannot carry it)
 or whose MEASURED segment one blocks (the estimates the robots broadcast, at the robots' line-of-sight radius)
 is never a tree edge, except as a previous-tree edge kept on a fallback step (a split graph keeps the last
-tree). Reference: the exact rational segment-to-disc distance (fractions.Fraction), written here from the
-definition, not the code's. The runs are short (8 steps); the long figures are in docs/algorithms.md.
+tree). Reference: the exact rational segment-to-disc distance (fractions.Fraction, tests/_shared/geometry.py), written
+from the definition, not the code's. The runs are short (8 steps); the long figures are in docs/algorithms.md.
 """
 
 from __future__ import annotations
 
-from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from _shared.geometry import blocked_exact
 
 from sim_server.recording import read_recording
 from sim_server.scenario import initial_positions, load_scenario
@@ -27,16 +27,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
 STEPS = 8
 
 
-def blocked(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radius: float) -> bool:
-    ax, ay, bx, by = (Fraction(float(v)) for v in (*a, *b))
-    for c in centres:
-        cx, cy = Fraction(float(c[0])), Fraction(float(c[1]))
-        dx, dy = bx - ax, by - ay
-        len2 = dx * dx + dy * dy
-        t = Fraction(0) if len2 == 0 else min(Fraction(1), max(Fraction(0), ((cx - ax) * dx + (cy - ay) * dy) / len2))
-        if (ax + t * dx - cx) ** 2 + (ay + t * dy - cy) ** 2 < Fraction(float(radius)) ** 2:
-            return True
-    return False
 
 
 def check_run(tmp: Path, method: str, control: tuple[tuple[str, Any], ...], radio_bound: bool) -> dict[str, int]:
@@ -61,15 +51,15 @@ def check_run(tmp: Path, method: str, control: tuple[tuple[str, Any], ...], radi
         edges = {(min(a, b), max(a, b)) for a, b in st["edges"]}
         counts["tree_edges"] += len(edges)
         for i, j in candidate_edges(est, cfg.r_comm_m, None):
-            true_b = blocked(truth[i], truth[j], posts, sc.world.obstacle_radius_m)
-            meas_b = blocked(est[i], est[j], posts, cfg.los_radius_m)
+            true_b = blocked_exact(truth[i], truth[j], posts, sc.world.obstacle_radius_m)
+            meas_b = blocked_exact(est[i], est[j], posts, cfg.los_radius_m)
             heard = not true_b and float(np.hypot(*(truth[i] - truth[j]))) <= sc.radio.range_m
             counts["true_blocked_in_range"] += true_b
             counts["measured_blocked_in_range"] += meas_b
             counts["heard_but_measured_blocked"] += heard and meas_b
         for i, j in sorted(edges):
-            bad = blocked(est[i], est[j], posts, cfg.los_radius_m) or \
-                (radio_bound and blocked(truth[i], truth[j], posts, sc.world.obstacle_radius_m))
+            bad = blocked_exact(est[i], est[j], posts, cfg.los_radius_m) or \
+                (radio_bound and blocked_exact(truth[i], truth[j], posts, sc.world.obstacle_radius_m))
             if bad:  # only a previous-tree edge kept by the fallback may be blocked
                 assert fallback and (i, j) in prev, (method, control, st["step"], (i, j))
                 counts["kept_blocked"] += 1

@@ -10,9 +10,10 @@ the vectorised core against these functions and against the literal numeric test
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 
 import numpy as np
+from _shared.geometry import blocked_exact as blocked_exact  # re-exported: the core tests use ref.*
+from _shared.geometry import segment_disc_distance2_exact as segment_disc_distance2_exact
 from numpy.typing import NDArray
 from scipy.stats import norm
 
@@ -169,24 +170,6 @@ def dense_slack_qp(u_nom: F, G: F, g: F, alpha: float, weight: float) -> tuple[F
 
 
 # ------------------------------------------------------------------------------------- line of sight
-def segment_disc_distance2_exact(p: F, q: F, c: F) -> Fraction:
-    """Squared distance from centre c to the segment [p, q], in exact rational arithmetic on the float inputs.
-
-    The closest point is p + t (q - p), t = ((c - p).(q - p)) / |q - p|^2 clamped to [0, 1]; t = 0 for a point."""
-    px, py, qx, qy, cx, cy = (Fraction(float(v)) for v in (p[0], p[1], q[0], q[1], c[0], c[1]))
-    dx, dy = qx - px, qy - py
-    len2 = dx * dx + dy * dy
-    t = Fraction(0) if len2 == 0 else min(Fraction(1), max(Fraction(0), ((cx - px) * dx + (cy - py) * dy) / len2))
-    ex, ey = px + t * dx - cx, py + t * dy - cy
-    return ex * ex + ey * ey
-
-
-def blocked_exact(p: F, q: F, centres: F, radius: float) -> bool:
-    """Some disc's centre is strictly closer than ``radius`` to [p, q] (tangent: not blocked), exactly."""
-    r2 = Fraction(float(radius)) ** 2
-    return any(segment_disc_distance2_exact(p, q, c) < r2 for c in centres)
-
-
 def blocked_sampled(p: F, q: F, centres: F, radius: float, samples: int = 4001) -> bool | None:
     """Dense sampling along [p, q]: True if a sample lies strictly inside a disc by a margin, False if every
     point of the segment (a sample is within half a sample spacing of it) is outside by a margin, None when

@@ -1,34 +1,22 @@
 """``swarm bench graph``: its counts against brute force over every pair of the same step-0 world.
 
 Reference: the double loop over pairs for the measured range (the core's formula) and the true range
-(``math.hypot``), and the exact rational segment-to-disc distance for line of sight (fractions.Fraction).
+(``math.hypot``), and the exact rational segment-to-disc distance for line of sight (tests/_shared/geometry.py).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from fractions import Fraction
 
 import numpy as np
 import pytest
+from _shared.geometry import blocked_exact
 
 from sim_server.scenario import load_scenario
 from sim_server.world import World
 from swarm_agents.cli import main
 from swarm_agents.runtime.bench_graph import graph_counts
-
-
-def _blocked(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radius: float) -> bool:
-    ax, ay, bx, by = (Fraction(float(v)) for v in (*a, *b))
-    for c in centres:
-        cx, cy = Fraction(float(c[0])), Fraction(float(c[1]))
-        dx, dy = bx - ax, by - ay
-        len2 = dx * dx + dy * dy
-        t = Fraction(0) if len2 == 0 else min(Fraction(1), max(Fraction(0), ((cx - ax) * dx + (cy - ay) * dy) / len2))
-        if (ax + t * dx - cx) ** 2 + (ay + t * dy - cy) ** 2 < Fraction(float(radius)) ** 2:
-            return True
-    return False
 
 
 @pytest.mark.parametrize(("scenario", "seed"), [("paper48", 0), ("paper48", 2), ("wall16", 0), ("wall16", 1)])
@@ -42,7 +30,7 @@ def test_counts_equal_brute_force(scenario: str, seed: int) -> None:
     for i, j in itertools.combinations(range(sc.n_robots), 2):
         d = x[i] - x[j]
         true_d = math.hypot(*(truth[i] - truth[j]))
-        if 0 < true_d <= sc.radio.range_m and not _blocked(truth[i], truth[j], posts, rad):
+        if 0 < true_d <= sc.radio.range_m and not blocked_exact(truth[i], truth[j], posts, rad):
             heard.add((i, j))
         if math.sqrt(d[0] * d[0] + d[1] * d[1]) <= sc.radio.range_m:
             measured.add((i, j))
@@ -50,8 +38,8 @@ def test_counts_equal_brute_force(scenario: str, seed: int) -> None:
     got = graph_counts(scenario, seed)
     assert got["robots"] == sc.n_robots and got["radio_links"] == len(heard)
     assert got["measured"] == len(measured) and got["measured_and_heard"] == len(both)
-    assert got["measured_los_blocked"] == sum(_blocked(x[i], x[j], posts, rad) for i, j in measured)
-    assert got["measured_and_heard_los_blocked"] == sum(_blocked(x[i], x[j], posts, rad) for i, j in both)
+    assert got["measured_los_blocked"] == sum(blocked_exact(x[i], x[j], posts, rad) for i, j in measured)
+    assert got["measured_and_heard_los_blocked"] == sum(blocked_exact(x[i], x[j], posts, rad) for i, j in both)
     assert len(measured) != len(both)  # the readings differ here
 
 
