@@ -162,15 +162,16 @@ def default_round_timeout_ms(args: argparse.Namespace) -> float:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from sim_server.report import report
+    from swarm_agents.core.config import DEMO_METHODS
     from swarm_agents.runtime.launcher import LaunchError, LaunchOptions, run_zenoh
-    from swarm_agents.runtime.run import RunOptions, run_memory
+    from swarm_agents.runtime.run import RunOptions, load, run_memory
 
     dirs = []
     try:
-        for method in ("dec-lct", "central-lct", "mccst", "fixed-lct", "fixed-graph", "nominal"):
+        for method in DEMO_METHODS:
             out = args.out / method
             opts = RunOptions(method=method, steps=args.steps, seed=args.seed, out=out, figures=True)
-            if method == "dec-lct" and args.transport == "zenoh":
+            if args.transport == "zenoh" and load(opts).spec.decentralized:  # agent processes over Zenoh
                 opts = RunOptions(method=method, steps=args.steps, seed=args.seed, out=out, figures=True,
                                   transport="zenoh", round_timeout_ms=30000.0)
                 s = run_zenoh(opts, LaunchOptions(agents_per_process=args.agents_per_process))

@@ -28,6 +28,12 @@ ConnSplit = Literal["fixed", "optimal"]
 CONN_SPLIT_GRID = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 METHODS = ("dec-lct", "central-lct", "mccst", "mccst-uncertain", "fixed-lct", "fixed-graph", "nominal")
+"""Every method ``MethodSpec.for_method`` knows (``swarm run --method``), in the order the CLI lists them."""
+
+DEMO_METHODS = tuple(m for m in METHODS if m != "mccst-uncertain")
+"""The methods ``swarm demo`` runs, in this order: every method but ``mccst-uncertain`` (the mccst tree with the
+uncertainty-aware safety rows; docs/algorithms.md, "The MCCST baseline, both ways"), which ``swarm run --method
+mccst-uncertain`` runs on its own."""
 
 
 class ConfigError(ValueError):

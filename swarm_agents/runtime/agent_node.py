@@ -53,7 +53,7 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     With ``bundle`` and more than one robot, the process's peer messages of one loop turn go out as one
     bundle (:mod:`transport.bundle`); bundles from other processes are unpacked either way."""
     p = load(opts)
-    if opts.method != "dec-lct":
+    if not p.spec.decentralized:
         raise RunError(f"--method {opts.method} is centralised: run `swarm planner` instead of agents")
     n = len(p.groups)
     bad = [i for i in ids if i >= n]
@@ -100,7 +100,7 @@ async def run_robot_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     liveliness tokens seen; obstacles and task targets come from the scenario file. No radio model, no links,
     no telemetry. Serves until Ctrl-C / SIGTERM, ``<ns>/ctl/stop``, or ``steps`` steps done."""
     p = load(opts)
-    if opts.method != "dec-lct":
+    if not p.spec.decentralized:
         raise RunError(f"--method {opts.method}: robots without the sim run dec-lct (the decentralised method)")
     if not slot_ms > 0:
         raise RunError(f"--slot-ms must be > 0, got {slot_ms}")
@@ -122,7 +122,7 @@ async def run_robot_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     except ValueError as exc:
         raise RunError(f"--pose-key/--cmd-key: {exc}") from None
     timing = AgentTiming(round_timeout_ns=int(slot_ms * 1e6), early_close=True, step_budget_ns=budget_ns(opts))
-    cores = [AgentCore(r, p.groups[r], n, p.cfg, "dec-lct", timing) for r in ids]
+    cores = [AgentCore(r, p.groups[r], n, p.cfg, p.opts.method, timing) for r in ids]
     zt = await open_zenoh(net)
     host: AgentHost | None = None
     try:
@@ -184,7 +184,7 @@ async def _serve_until_stop(worker: asyncio.Task[Any], stop_sub: Subscription, d
 async def run_planner_node(opts: RunOptions, net: NetOptions, ns: str, linger_s: float = 30.0) -> int:
     """The central planner for a centralised method: every observation in, every command out."""
     p = load(opts)
-    if opts.method == "dec-lct":
+    if p.spec.decentralized:
         raise RunError("--method dec-lct is decentralised: run `swarm agent` processes instead of the planner")
     zt = await open_zenoh(net)
     tokens: list[Token] = []

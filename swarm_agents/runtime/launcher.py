@@ -433,13 +433,13 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     p = prepare(opts)
     n = len(p.groups)
     kills = tuple(getattr(opts, "kills", ()))
-    if (kills or launch.pauses) and opts.method != "dec-lct":
+    if (kills or launch.pauses) and not p.spec.decentralized:
         raise RunError(f"--kill/--pause: need agent processes (--method dec-lct); {opts.method} runs one planner "
                        "process")
     ns = launch.namespace or fresh_namespace()
     entry = launch.listen or (f"tcp/127.0.0.1:{free_port()}",)
     per = launch.agents_per_process or auto_agents_per_process(n)
-    groups = chunks(n, per) if opts.method == "dec-lct" else []
+    groups = chunks(n, per) if p.spec.decentralized else []
     faults = FaultSchedule.plan(kills, launch.pauses, groups, p.steps, p.out) if kills or launch.pauses else None
     common = ["--namespace", ns, "--lease-ms", str(launch.lease_ms)]
     if launch.topology == "router":

@@ -73,7 +73,7 @@ def rebuilt_steps(run_dir: Path, scenario: Scenario, cfg: ControlConfig, seed: i
     if scenario.radio.link_loss > 0:
         raise ValueError(f"{scenario.name}: radio.link_loss > 0, the radio of a step cannot be rebuilt")
     rec = read_recording(run_dir)
-    spec = MethodSpec.for_method("central-lct" if method == "dec-lct" else method, cfg)
+    spec = MethodSpec.for_method(method, cfg)  # the rows do not depend on who solves them (``decentralized``)
     truth_before = World(scenario, seed=seed).positions
     n = truth_before.shape[0]
     for st in rec.steps:

@@ -1,8 +1,9 @@
 """One run end to end: scenario + method -> run directory (docs/outputs.md, "The run directory").
 
-``run_memory`` puts the sim server and either the agents (``dec-lct``) or the central planner (every other
-method) on one in-memory bus in one process, on a virtual-time event loop (deterministic; delays cost no
-wall time). The Zenoh launcher (:mod:`launcher`) reuses :func:`prepare` and :func:`finish`.
+``run_memory`` puts the sim server and either the agents (a decentralised method, ``MethodSpec.decentralized``:
+dec-lct) or the central planner (every other method) on one in-memory bus in one process, on a virtual-time
+event loop (deterministic; delays cost no wall time). The Zenoh launcher (:mod:`launcher`) reuses
+:func:`prepare` and :func:`finish`.
 
 Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to the channel of the
 one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
@@ -104,6 +105,8 @@ class Prepared:
     out: Path
     steps: int
     faults: FaultPlan
+    spec: MethodSpec
+    """What the method is (``spec.decentralized``: Dec-LCT agents, else one central planner)."""
 
 
 def prepare(opts: RunOptions) -> Prepared:
@@ -132,6 +135,7 @@ def load(opts: RunOptions) -> Prepared:
     cfg = control_config(scenario, overrides)
     MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
     opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
+    spec = MethodSpec.for_method(opts.method, cfg)
     try:
         faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
                            duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
@@ -156,7 +160,8 @@ def load(opts: RunOptions) -> Prepared:
         raise RunError(f"--step-budget-ms: must be > 0, got {opts.step_budget_ms}")
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = opts.out or Path("runs") / f"{scenario.name}-{opts.method}-s{opts.seed}-{stamp}"
-    return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults)
+    return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults,
+                    spec)
 
 
 def sim_settings(p: Prepared) -> SimSettings:
@@ -212,7 +217,7 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
     hosts: list[AgentHost] = []
     planner: PlannerNode | None = None
     workers: list[asyncio.Task[None]] = []
-    if p.opts.method == "dec-lct":
+    if p.spec.decentralized:
         rids = list(range(len(p.groups)))
         # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
         host = AgentHost(make_cores(p, rids), node_t, ns, peer_lost_grace_s=0.0, faults=p.faults,
