@@ -33,11 +33,12 @@ import asyncio
 import functools
 import hashlib
 import heapq
+import json
 import math
 import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import Final
+from dataclasses import dataclass, field, fields
+from typing import Any, Final
 
 from transport import codec
 from transport import keyexpr as kx
@@ -171,20 +172,12 @@ class FaultPlan:
 
     def to_body(self) -> dict[str, ControlValue]:
         """The plan as a ``messages.Control`` body (for ``<ns>/ctl/faults``)."""
-        return {
-            "drop": self.drop,
-            "delay_ms": self.delay_ms,
-            "jitter_ms": self.jitter_ms,
-            "duplicate": self.duplicate,
-            "reorder": self.reorder,
-            "reorder_ms": self.reorder_ms,
-            "partitions": tuple(p.spec() for p in self.partitions),
-        }
+        return {**self.to_dict(), "partitions": tuple(p.spec() for p in self.partitions)}
 
     @classmethod
     def from_body(cls, body: Mapping[str, ControlValue]) -> FaultPlan:
         """The plan in a ``Control`` body (missing entries take defaults); raises ``ValueError``."""
-        known = {"drop", "delay_ms", "jitter_ms", "duplicate", "reorder", "reorder_ms", "partitions"}
+        known = _PLAN_FIELDS
         unknown = set(body) - known
         if unknown:
             raise ValueError(f"unknown fault plan entries {sorted(unknown)}")
@@ -201,6 +194,42 @@ class FaultPlan:
         if not isinstance(specs, tuple | list) or not all(isinstance(s, str) for s in specs):
             raise ValueError("partitions must be a list of partition specs")
         return cls(partitions=tuple(Partition.parse(str(s)) for s in specs), **numbers)
+
+    def to_dict(self) -> dict[str, float | list[str]]:
+        """Every field in field order, partitions as ``Partition.spec`` strings: JSON-ready (``summary.json``
+        ``faults``)."""
+        out: dict[str, float | list[str]] = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["partitions"] = [p.spec() for p in self.partitions]
+        return out
+
+    def to_json(self) -> str:
+        """The plan as one JSON object, every field (:meth:`to_dict`): how the launcher hands it to each child
+        process (``--fault-plan``); :meth:`from_json` reads back a plan equal to this one."""
+        return json.dumps(self.to_dict(), allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str) -> FaultPlan:
+        """The plan :meth:`to_json` wrote. ``ValueError`` with a one-line message for anything else: not JSON,
+        not an object, an entry missing (the writer names every field, so a missing one is a mismatch) or
+        unknown, a bad value."""
+        try:
+            obj: Any = json.loads(text)
+        except ValueError as exc:
+            raise ValueError(f"fault plan: not JSON ({exc})") from None
+        if not isinstance(obj, dict):
+            raise ValueError(f"fault plan: expected a JSON object, got {type(obj).__name__}")
+        missing = sorted(_PLAN_FIELDS - set(obj))
+        if missing:
+            raise ValueError(f"fault plan: missing entries {missing}")
+        if not isinstance(obj["partitions"], list):
+            raise ValueError("fault plan: partitions must be a list of partition specs")
+        try:
+            return cls.from_body(obj)
+        except ValueError as exc:
+            raise ValueError(f"fault plan: {exc}") from None
+
+
+_PLAN_FIELDS: Final = frozenset(f.name for f in fields(FaultPlan))
 
 
 @dataclass(frozen=True)

@@ -387,9 +387,7 @@ def _rounds_per_step(records: list[StepRecord]) -> dict[str, float | None]:
 
 
 def _faults_json(plan: FaultPlan) -> dict[str, Any] | None:
-    if plan.is_noop:
-        return None
-    return {**dataclasses.asdict(plan), "partitions": [pt.spec() for pt in plan.partitions]}
+    return None if plan.is_noop else dict(plan.to_dict())
 
 
 def agent_drops_by_reason(records: list[StepRecord]) -> dict[str, int]:

@@ -3,6 +3,8 @@ fault checks: run-time plan changes, ``applies_to``, liveliness pass-through."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import random
 
@@ -63,6 +65,43 @@ def test_bad_partition_specs_are_rejected(spec: str) -> None:
     with pytest.raises(ValueError):
         Partition.parse(spec)
 
+
+FULL_PLAN = FaultPlan(drop=0.125, delay_ms=20.5, jitter_ms=0.1, duplicate=0.3, reorder=0.05, reorder_ms=7.25,
+                      partitions=(Partition.parse("0,1|2,3@10-40"), Partition.parse("4|5|6@3-"),
+                                  Partition.parse("7|8")))
+
+
+@pytest.mark.parametrize("plan", [FULL_PLAN, FaultPlan(), FaultPlan(drop=0.1 + 0.2)], ids=["full", "noop", "float"])
+def test_plan_round_trips_through_json_with_every_field(plan: FaultPlan) -> None:
+    text = plan.to_json()
+    assert "\n" not in text and json.loads(text) == plan.to_dict()
+    back = FaultPlan.from_json(text)
+    assert back == plan and back.to_json() == text
+    assert [getattr(back, f.name) for f in dataclasses.fields(FaultPlan)] == \
+        [getattr(plan, f.name) for f in dataclasses.fields(FaultPlan)]
+    assert set(json.loads(text)) == {f.name for f in dataclasses.fields(FaultPlan)}
+
+
+def test_full_plan_sets_every_field_off_its_default() -> None:
+    default = FaultPlan()
+    assert all(getattr(FULL_PLAN, f.name) != getattr(default, f.name) for f in dataclasses.fields(FaultPlan))
+    assert [p.end_step for p in FULL_PLAN.partitions] == [40, None, None]
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("", "not JSON"), ("{drop: 0.1}", "not JSON"), ("[0.1]", "expected a JSON object"), ("null", "JSON object"),
+    ('{"drop": 0.1}', "missing entries"),
+    (FaultPlan().to_json().replace('"drop": 0.0', '"loss": 0.0, "drop": 0.0'), "unknown"),
+    (FaultPlan().to_json().replace('"drop": 0.0', '"drop": 1.0'), "drop"),
+    (FaultPlan().to_json().replace('"drop": 0.0', '"drop": "0.1"'), "must be a number"),
+    (FaultPlan().to_json().replace('"drop": 0.0', '"drop": NaN'), "drop"),
+    (FaultPlan().to_json().replace('"partitions": []', '"partitions": "0|1"'), "list of partition specs"),
+    (FaultPlan().to_json().replace('"partitions": []', '"partitions": ["0|0"]'), "partition"),
+])
+def test_bad_json_plans_are_one_line_value_errors(text: str, match: str) -> None:
+    with pytest.raises(ValueError, match=match) as info:
+        FaultPlan.from_json(text)
+    assert str(info.value).startswith("fault plan: ") and "\n" not in str(info.value)
 
 
 def _msg(rid: int, step: int) -> Pose:
