@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from swarm_agents.core.config import METHODS  # plain dataclasses: no numpy before the thread settings
+
+if TYPE_CHECKING:
+    from transport.fault import FaultPlan
 
 METHODS_HELP = ("dec-lct (the paper, decentralised agents; default), central-lct (same tree and QP solved "
                 "centrally: the reference), mccst (LCT without uncertainty, deterministic safety rows), "
@@ -99,6 +103,18 @@ def add_fault_args(p: argparse.ArgumentParser) -> None:
                    help="extra delay per message copy, uniform in [0, JITTER_MS) ms, added to --delay-ms")
     p.add_argument("--duplicate", type=float, default=0.0, help="message duplication probability")
     p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
+
+
+def fault_plan(args: argparse.Namespace) -> FaultPlan:
+    """The message fault plan of ``add_fault_args``'s options; ``RunError`` (one line) for a bad value."""
+    from swarm_agents.runtime.run import RunError
+    from transport.fault import FaultPlan, Partition
+
+    try:
+        return FaultPlan(drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate,
+                         partitions=tuple(Partition.parse(sp) for sp in args.partition))
+    except ValueError as exc:
+        raise RunError(f"fault options: {exc}") from None
 
 
 def add_bundle_arg(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

@@ -21,6 +21,7 @@ from .options import (
     add_fault_args,
     add_net_args,
     add_pacing_args,
+    fault_plan,
     one_line,
     user_errors,
 )
@@ -162,8 +163,7 @@ def _agent(args: argparse.Namespace) -> int:
     from swarm_agents.runtime.run import RunError
 
     net = _net(args)
-    opts = dataclasses.replace(_experiment(args), drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms,
-                               duplicate=args.duplicate, partitions=tuple(args.partition))
+    opts = dataclasses.replace(_experiment(args), faults=fault_plan(args))
     ids = (args.id,) if args.id is not None else parse_ids(args.ids)
     if (args.pose_key is None) != (args.cmd_key is None):
         raise RunError("--pose-key and --cmd-key go together (a robot without the sim needs both)")
@@ -185,7 +185,6 @@ def _faults(args: argparse.Namespace) -> int:
     from swarm_agents.runtime.ctl import run_faults_command
     from swarm_agents.runtime.node import run_main
     from swarm_agents.runtime.run import RunError
-    from transport.fault import FaultPlan, Partition
 
     net = _net(args)
     given = args.drop or args.delay_ms or args.jitter_ms or args.duplicate or args.partition
@@ -195,9 +194,4 @@ def _faults(args: argparse.Namespace) -> int:
         raise RunError("no fault given: pass --drop/--delay-ms/--jitter-ms/--duplicate/--partition, or --clear")
     if not net.connect:
         raise RunError("--connect: give the swarm's endpoint (see the run's run.json)")
-    try:
-        plan = FaultPlan(drop=args.drop, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate,
-                         partitions=tuple(Partition.parse(sp) for sp in args.partition))
-    except ValueError as exc:
-        raise RunError(f"fault options: {exc}") from None
-    return run_main(run_faults_command(net, args.namespace, plan), "faults")
+    return run_main(run_faults_command(net, args.namespace, fault_plan(args)), "faults")

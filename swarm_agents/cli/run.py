@@ -15,6 +15,7 @@ from .options import (
     add_out_arg,
     add_pacing_args,
     add_scenario_args,
+    fault_plan,
     one_line,
     user_errors,
 )
@@ -110,12 +111,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                            "dashboard); or run it, then `swarm replay RUN_DIR` and `swarm dashboard RUN_DIR`")
         opts = RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                           seed=args.seed, out=args.out, transport=args.transport, estimator=args.estimator,
-                          cov_scale=args.cov_scale, sigma=args.sigma, drop=args.drop, delay_ms=args.delay_ms,
-                          jitter_ms=args.jitter_ms, duplicate=args.duplicate, figures=args.figures,
-                          progress=not args.quiet, round_timeout_ms=round_timeout_ms,
+                          cov_scale=args.cov_scale, sigma=args.sigma, faults=fault_plan(args),
+                          figures=args.figures, progress=not args.quiet, round_timeout_ms=round_timeout_ms,
                           control_overrides=parse_control(args.control), realtime_hz=args.realtime,
-                          step_deadline_s=args.step_deadline_s, kills=kills, partitions=tuple(args.partition),
-                          step_budget_ms=args.step_budget_ms)
+                          step_deadline_s=args.step_deadline_s, kills=kills, step_budget_ms=args.step_budget_ms)
         if args.transport == "memory":
             summary = run_memory(opts)
         else:

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_server.scenario import group_of, load_scenario
+from transport.fault import FaultPlan, Partition
 
 from . import benches
 from .run import RunOptions, run_memory
@@ -80,13 +81,13 @@ def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
     if name == "none":
         return Plan(name, "no fault", {})
     if name == "drop10":
-        return Plan(name, "10 % drops", {"drop": 0.1})
+        return Plan(name, "10 % drops", {"faults": FaultPlan(drop=0.1)})
     if name == "drop30":
-        return Plan(name, "30 % drops", {"drop": 0.3})
+        return Plan(name, "30 % drops", {"faults": FaultPlan(drop=0.3)})
     if name == "delay20":
-        return Plan(name, "20 ms delay", {"delay_ms": 20.0})
+        return Plan(name, "20 ms delay", {"faults": FaultPlan(delay_ms=20.0)})
     if name == "delay50j20":
-        return Plan(name, "50 +- 20 ms delay", {"delay_ms": 30.0, "jitter_ms": 40.0})
+        return Plan(name, "50 +- 20 ms delay", {"faults": FaultPlan(delay_ms=30.0, jitter_ms=40.0)})
     groups = [int(g) for g in group_of(load_scenario(scenario).with_overrides(robots=robots))]
     n = len(groups)
     if name == "kill":
@@ -101,7 +102,7 @@ def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
             raise ValueError(f"partition plan: cannot split {n_groups} subgroup(s) in two")
         spec = f"{','.join(map(str, a))}|{','.join(map(str, b))}@{at}-{at + length}"
         return Plan(name, f"subgroups {sorted(first)} cut from the rest, steps {at}-{at + length - 1}",
-                    {"partitions": (spec,)})
+                    {"faults": FaultPlan(partitions=(Partition.parse(spec),))})
     raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
 
 
@@ -186,7 +187,7 @@ def plan_row(plan: Plan, summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     def fallback(key: str) -> int:
         return int(sum((s.get("fallback_steps") or {}).get(key, 0) for s in summaries))
 
-    drop = float(plan.changes.get("drop", 0.0))
+    drop = plan.changes.get("faults", FaultPlan()).drop
     copies = {int(s.get("beacon_copies") or 1) for s in summaries} or {1}
     margins = [float(s["min_safety_margin"]) for s in summaries if s.get("min_safety_margin") is not None]
     perturb = [float(s["mean_perturbation"]) for s in summaries if s.get("mean_perturbation") is not None]

@@ -331,10 +331,11 @@ def experiment_argv(opts: RunOptions) -> list[str]:
 
 
 def fault_argv(opts: RunOptions) -> list[str]:
-    out = ["--drop", repr(opts.drop), "--delay-ms", repr(opts.delay_ms), "--jitter-ms", repr(opts.jitter_ms),
-           "--duplicate", repr(opts.duplicate)]
-    for spec in opts.partitions:
-        out += ["--partition", spec]
+    plan = opts.faults
+    out = ["--drop", repr(plan.drop), "--delay-ms", repr(plan.delay_ms), "--jitter-ms", repr(plan.jitter_ms),
+           "--duplicate", repr(plan.duplicate)]
+    for part in plan.partitions:
+        out += ["--partition", part.spec()]
     return out
 
 

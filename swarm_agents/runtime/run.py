@@ -5,8 +5,8 @@ dec-lct) or the central planner (every other method) on one in-memory bus in one
 event loop (deterministic; delays cost no wall time). The Zenoh launcher (:mod:`launcher`) reuses
 :func:`prepare` and :func:`finish`.
 
-Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to the channel of the
-one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
+Faults in memory: the message fault plan (``RunOptions.faults``, a :class:`FaultPlan`) goes to the channel of
+the one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
 radio, exactly as in each agent process over Zenoh). ``kills``
 ((rid, step) pairs) stop a robot at a step: the sim freezes it (``SimServer.kill_at``) and its host stops its
 core and withdraws its liveliness token when the step before is recorded, so the others get ``PeerLost``.
@@ -34,7 +34,7 @@ from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
 from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, MethodSpec, method_label
 from transport.droplog import merge_counts
-from transport.fault import FaultPlan, Partition
+from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace
 from transport.memory import MemoryBus, MemoryTransport
 from transport.messages import Message
@@ -78,10 +78,10 @@ class RunOptions:
     estimator: str | None = None
     cov_scale: float | None = None
     sigma: float | None = None
-    drop: float = 0.0
-    delay_ms: float = 0.0
-    jitter_ms: float = 0.0
-    duplicate: float = 0.0
+    faults: FaultPlan = dataclasses.field(default_factory=FaultPlan)
+    """The agent-to-agent message faults (drops, delays, duplicates, partitions), one value from the command line
+    (``cli.options.fault_plan``) to every process of the run; :func:`load` checks its partitions name robots
+    that exist. Default: none."""
     figures: bool = False
     progress: bool = True
     round_timeout_ms: float = 2000.0
@@ -92,8 +92,6 @@ class RunOptions:
     """(robot id, step): the robot dies at the start of that step (memory: see the module docstring)."""
     step_budget_ms: float | None = None
     """Real-time budget of a step (``AgentTiming.step_budget_ns``); None: none."""
-    partitions: tuple[str, ...] = ()
-    """Partition specs (``"0,1|2,3@10-40"``, :meth:`Partition.parse`) for the agent-to-agent fault layer."""
 
 
 @dataclass
@@ -136,11 +134,7 @@ def load(opts: RunOptions) -> Prepared:
     MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
     opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
     spec = MethodSpec.for_method(opts.method, cfg)
-    try:
-        faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
-                           duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
-    except ValueError as exc:
-        raise RunError(f"fault options: {exc}") from None
+    faults = opts.faults
     for part in faults.partitions:
         outside = sorted(r for g in part.groups for r in g if r >= scenario.n_robots)
         if outside:

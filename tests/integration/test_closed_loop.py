@@ -21,6 +21,7 @@ import pytest
 
 from sim_server.rundir import load_metrics_csv
 from swarm_agents.runtime.run import RunOptions, run_memory
+from transport.fault import FaultPlan
 
 # A 250-step dec-lct run took about 12.5 min alone on this 2-core machine (more when it is shared); the suite's
 # 900 s per-test timeout (pyproject) fired inside the agent host in the middle of such a run, which the runner
@@ -90,8 +91,8 @@ def test_dec_lct_under_drops_and_delays_stays_safe_and_connected_and_counts_fall
     faults its seed 0 collided in two runs at commit 1391213 (1 and 6 pair-steps; lossy in-memory runs were not
     reproducible run to run then, they are since session 3, see the README). 60 of the 250 steps, for the
     suite's time: the crowded start, where the fallbacks happen."""
-    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=60, drop=0.2,
-                         delay_ms=20.0, jitter_ms=10.0, round_timeout_ms=60.0)
+    summary, rows = _run(runs, scenario="paper48-kf", method="dec-lct", seed=0, steps=60,
+                         faults=FaultPlan(drop=0.2, delay_ms=20.0, jitter_ms=10.0), round_timeout_ms=60.0)
     assert summary["steps_completed"] == 60 and len(rows) == 60
     assert summary["collisions"] == 0
     assert _connected_every_step(rows)

@@ -28,6 +28,7 @@ from swarm_agents.runtime.vclock import run_virtual
 from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import Sample
+from transport.fault import FaultPlan, Partition
 from transport.memory import MemoryBus, MemoryTransport
 
 NS = "swarm/run-faults"
@@ -66,7 +67,7 @@ def test_agent_counters_sum_the_latest_per_reason_value_of_each_robot() -> None:
 
 @pytest.mark.parametrize(("changes", "match"), [
     ({"kills": ((8, 1),)}, "no robot 8"), ({"kills": ((1, 99),)}, "step must lie"),
-    ({"partitions": ("0|9@1-2",)}, "do not exist"), ({"partitions": ("0,1@x",)}, "fault options"),
+    ({"faults": FaultPlan(partitions=(Partition.parse("0|9@1-2"),))}, "do not exist"),
 ])
 def test_bad_kills_and_partitions_are_run_errors(changes: dict[str, Any], match: str) -> None:
     with pytest.raises(RunError, match=match):
@@ -81,7 +82,7 @@ def test_a_killed_robot_is_frozen_and_lost_and_a_partition_drops_across_the_cut(
     assert all(np.array_equal(truth[k][3], truth[3][3]) for k in range(4, 8))  # frozen from step 4 on
     assert not np.array_equal(truth[7][2], truth[3][2])  # the others move on
     p = run_memory(RunOptions(scenario="small8", steps=8, out=tmp_path / "p", progress=False,
-                              partitions=("0,1,2,3|4,5,6,7@2-5",)))
+                              faults=FaultPlan(partitions=(Partition.parse("0,1,2,3|4,5,6,7@2-5"),))))
     assert p["steps_completed"] == 8 and p["agent_hosts"] == 1 and p["messages_dropped_by_fault"] > 0
     assert p["faults"]["partitions"] == ["0,1,2,3|4,5,6,7@2-5"]
     assert json.loads((tmp_path / "p" / "summary.json").read_text())["bad_messages_by_reason"] == {}
@@ -116,8 +117,8 @@ def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked
 def test_a_lossy_in_memory_run_is_reproducible(tmp_path: Path) -> None:
     """Two runs of one lossy command (each with its own fresh namespace) agree bit for bit: drops, delays and
     the virtual clock are functions of the seed alone."""
-    opts = {"scenario": "small8", "steps": 15, "progress": False, "drop": 0.2, "delay_ms": 20.0, "jitter_ms": 10.0,
-            "round_timeout_ms": 60.0}
+    opts = {"scenario": "small8", "steps": 15, "progress": False,
+            "faults": FaultPlan(drop=0.2, delay_ms=20.0, jitter_ms=10.0), "round_timeout_ms": 60.0}
     a = run_memory(RunOptions(out=tmp_path / "a", **opts))  # type: ignore[arg-type]
     b = run_memory(RunOptions(out=tmp_path / "b", **opts))  # type: ignore[arg-type]
     assert a["messages_dropped_by_fault"] > 0 and a["messages_dropped_by_fault"] == b["messages_dropped_by_fault"]
