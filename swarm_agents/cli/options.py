@@ -105,6 +105,30 @@ def add_fault_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--partition", action="append", default=[], metavar="A,B|C,D@START-END", help=PARTITION_HELP)
 
 
+def add_fault_plan_arg(p: argparse.ArgumentParser) -> None:
+    """``--fault-plan JSON``: the launcher's message fault plan for a role process (hidden: not for users)."""
+    p.add_argument("--fault-plan", default=None, metavar="JSON", help=argparse.SUPPRESS)
+
+
+def payload_fault_plan(args: argparse.Namespace) -> FaultPlan:
+    """The plan of ``--fault-plan`` (``FaultPlan.from_json``: exactly the launcher's plan), or, without it, of
+    the fault options (:func:`fault_plan`) if the role has them, or no faults. ``RunError`` (one line) for a bad
+    payload, or a payload together with fault options."""
+    from swarm_agents.runtime.run import RunError
+    from transport.fault import FaultPlan
+
+    given = fault_plan(args) if hasattr(args, "drop") else FaultPlan()
+    if args.fault_plan is None:
+        return given
+    if not given.is_noop:
+        raise RunError("--fault-plan: leave out --drop/--delay-ms/--jitter-ms/--duplicate/--partition (the "
+                       "payload is the whole plan)")
+    try:
+        return FaultPlan.from_json(args.fault_plan)
+    except ValueError as exc:
+        raise RunError(f"--fault-plan: {str(exc).removeprefix('fault plan: ')}") from None
+
+
 def fault_plan(args: argparse.Namespace) -> FaultPlan:
     """The message fault plan of ``add_fault_args``'s options; ``RunError`` (one line) for a bad value."""
     from swarm_agents.runtime.run import RunError

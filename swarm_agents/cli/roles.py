@@ -19,10 +19,12 @@ from .options import (
     add_bundle_arg,
     add_experiment_args,
     add_fault_args,
+    add_fault_plan_arg,
     add_net_args,
     add_pacing_args,
     fault_plan,
     one_line,
+    payload_fault_plan,
     user_errors,
 )
 
@@ -59,6 +61,7 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     sim.add_argument("--figures", action="store_true", help="render figures into the run directory at the end")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
     sim.add_argument("--run-info", default="{}", help=argparse.SUPPRESS)
+    add_fault_plan_arg(sim)
     sim.set_defaults(func=_one_line_errors(_sim))
     agent = sub.add_parser("agent", help="one agent process: one robot (--id) or several (--ids)",
                            description="Robot agents (Dec-LCT) on one Zenoh session, serving until the sim "
@@ -72,6 +75,7 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     add_experiment_args(agent)
     add_net_args(agent)
     add_fault_args(agent)
+    add_fault_plan_arg(agent)
     add_bundle_arg(agent)
     agent.add_argument("--realtime", type=float, default=None, metavar="HZ",
                        help="the sim runs in real time (its --realtime): rounds end on the round deadline or once "
@@ -89,6 +93,7 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     planner = sub.add_parser("planner", help="the central planner process (centralised methods over Zenoh)")
     add_experiment_args(planner)
     add_net_args(planner)
+    add_fault_plan_arg(planner)
     planner.set_defaults(func=_one_line_errors(_planner))
     router = sub.add_parser("router", help="a Zenoh router (a Python session in router mode)",
                             description="A Zenoh router until Ctrl-C or SIGTERM. Sims, agents and dashboards "
@@ -128,26 +133,32 @@ def _net(args: argparse.Namespace) -> NetOptions:
 
 
 def _experiment(args: argparse.Namespace) -> RunOptions:
-    """The run options every role process of the run shares."""
+    """The run options every role process of the run shares (the fault plan: :func:`payload_fault_plan`)."""
     from swarm_agents.runtime.run import RunOptions, parse_control
 
     return RunOptions(scenario=args.scenario, method=args.method, robots=args.robots, steps=args.steps,
                       seed=args.seed, estimator=args.estimator, cov_scale=args.cov_scale, sigma=args.sigma,
                       transport="zenoh", round_timeout_ms=args.round_timeout_ms,
                       control_overrides=parse_control(args.control), realtime_hz=getattr(args, "realtime", None),
-                      step_budget_ms=args.step_budget_ms)
+                      step_budget_ms=args.step_budget_ms, faults=payload_fault_plan(args))
 
 
 def _sim(args: argparse.Namespace) -> int:
     import json
 
     from swarm_agents.runtime.node import run_main
+    from swarm_agents.runtime.run import RunError
     from swarm_agents.runtime.sim_node import run_sim_node
 
     net = _net(args)
     opts = dataclasses.replace(_experiment(args), out=args.out, figures=args.figures, progress=not args.quiet,
                                realtime_hz=args.realtime, step_deadline_s=args.step_deadline_s)
-    info = json.loads(args.run_info)
+    try:
+        info = json.loads(args.run_info)
+    except ValueError as exc:
+        raise RunError(f"--run-info: not JSON ({exc})") from None
+    if not isinstance(info, dict):
+        raise RunError(f"--run-info: expected a JSON object, got {type(info).__name__}")
 
     async def sim_main() -> int:
         summary = await run_sim_node(opts, net, args.namespace, args.wait_agents_s, info)
@@ -163,7 +174,7 @@ def _agent(args: argparse.Namespace) -> int:
     from swarm_agents.runtime.run import RunError
 
     net = _net(args)
-    opts = dataclasses.replace(_experiment(args), faults=fault_plan(args))
+    opts = _experiment(args)
     ids = (args.id,) if args.id is not None else parse_ids(args.ids)
     if (args.pose_key is None) != (args.cmd_key is None):
         raise RunError("--pose-key and --cmd-key go together (a robot without the sim needs both)")

@@ -3,7 +3,10 @@
 Theory of operation. The launcher validates the options (:func:`run.prepare`: a bad option fails here,
 before anything starts), picks a namespace and a free port on 127.0.0.1 (or ``--listen``), and starts the
 children, each ``python -m swarm_agents.cli <role> ...`` in its own session (process group), with this
-process's ``-v`` flags (:func:`logs.child_flags`):
+process's ``-v`` flags (:func:`logs.child_flags`). Every role process of the run (sim, agents, planner) gets the
+experiment's options (:func:`experiment_argv`) and the message fault plan as one JSON payload,
+``--fault-plan`` (:meth:`FaultPlan.to_json`; the child builds exactly that plan, and a bad payload is a
+one-line error, exit 2); the sim also gets ``--run-info`` (a JSON object of run.json keys):
 
 - ``topology="router"``: a ``swarm router`` listening on the endpoint; the sim and the agent processes are
   Zenoh clients of it (the default: with 48 agent processes on 2 cores it formed in 1.8 s and ran 5.6 s per
@@ -51,6 +54,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Literal
 
+from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace, validate_namespace
 from transport.zenoh_transport import ZenohSettings
 
@@ -330,13 +334,10 @@ def experiment_argv(opts: RunOptions) -> list[str]:
     return out
 
 
-def fault_argv(opts: RunOptions) -> list[str]:
-    plan = opts.faults
-    out = ["--drop", repr(plan.drop), "--delay-ms", repr(plan.delay_ms), "--jitter-ms", repr(plan.jitter_ms),
-           "--duplicate", repr(plan.duplicate)]
-    for part in plan.partitions:
-        out += ["--partition", part.spec()]
-    return out
+def fault_plan_argv(plan: FaultPlan) -> list[str]:
+    """The message fault plan for a role process: one JSON payload (``FaultPlan.to_json``), which the child
+    reads back as exactly this plan (``cli.options.payload_fault_plan``)."""
+    return ["--fault-plan", plan.to_json()]
 
 
 @dataclass
@@ -453,7 +454,8 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
                             "agents_per_process": per if groups else n}
     if faults is not None and kills:
         info["scheduled_deaths"] = faults.deaths()
-    sim_argv = ["sim", *experiment_argv(opts), *common, *sim_net, "--out", str(p.out),
+    plan = fault_plan_argv(p.faults)
+    sim_argv = ["sim", *experiment_argv(opts), *plan, *common, *sim_net, "--out", str(p.out),
                 "--wait-agents-s", repr(launch.wait_agents_s), "--step-deadline-s", repr(opts.step_deadline_s),
                 "--run-info", json.dumps(info)]
     pacing = [] if opts.realtime_hz is None else ["--realtime", repr(opts.realtime_hz)]
@@ -478,7 +480,7 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
                 wait_listening(sim, entry[0])
             if groups:
                 agents = {ids: swarm.start(f"agent-{format_ids(ids)}", ["agent", "--ids", format_ids(ids),
-                                                                        *experiment_argv(opts), *fault_argv(opts),
+                                                                        *experiment_argv(opts), *plan,
                                                                         *common, *node_net,
                                                                         *([] if launch.bundle else ["--no-bundle"]),
                                                                         *pacing])
@@ -488,7 +490,7 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
                     for line in faults.describe():
                         print(f"swarm run: {line}", file=sys.stderr, flush=True)
             else:
-                swarm.start("planner", ["planner", *experiment_argv(opts), *common, *node_net])
+                swarm.start("planner", ["planner", *experiment_argv(opts), *plan, *common, *node_net])
             _supervise(swarm, sim, faults)
         finally:
             if faults is not None:

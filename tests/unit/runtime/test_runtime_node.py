@@ -4,9 +4,19 @@ from __future__ import annotations
 
 import pytest
 
-from swarm_agents.runtime.launcher import LaunchOptions, auto_agents_per_process, chunks, experiment_argv
+from swarm_agents.cli import build_parser, main
+from swarm_agents.cli.options import payload_fault_plan
+from swarm_agents.cli.roles import _experiment
+from swarm_agents.runtime.launcher import (
+    LaunchOptions,
+    auto_agents_per_process,
+    chunks,
+    experiment_argv,
+    fault_plan_argv,
+)
 from swarm_agents.runtime.node import NetOptions, format_ids, parse_ids
 from swarm_agents.runtime.run import RunError, RunOptions
+from transport.fault import FaultPlan, Partition
 
 
 @pytest.mark.parametrize(("text", "ids"), [("3", (3,)), ("0-3", (0, 1, 2, 3)), ("5,1,1", (1, 5)),
@@ -69,3 +79,40 @@ def test_experiment_arguments_carry_every_option_the_roles_must_agree_on() -> No
     assert pairs == {"--scenario": "small8", "--method": "dec-lct", "--seed": "3", "--round-timeout-ms": "1234.0",
                      "--robots": "6", "--steps": "7", "--estimator": "kalman", "--sigma": "0.8",
                      "--cov-scale": "2.0", "--control": "rho=0.2"}
+
+
+EVERY_FIELD = FaultPlan(drop=0.15, delay_ms=12.5, jitter_ms=3.0, duplicate=0.2, reorder=0.1, reorder_ms=4.0,
+                        partitions=(Partition.parse("0,1|2,3@1-4"), Partition.parse("4|5@2-")))
+
+
+@pytest.mark.parametrize("role", [["sim"], ["agent", "--ids", "0-2"], ["planner"]])
+@pytest.mark.parametrize("plan", [EVERY_FIELD, FaultPlan()], ids=["every-field", "none"])
+def test_every_role_builds_exactly_the_launchers_fault_plan(role: list[str], plan: FaultPlan) -> None:
+    """The launcher hands the plan over as one payload; the child's RunOptions carry an equal plan (reorder and
+    reorder_ms included, which no user option sets), whatever the role."""
+    opts = RunOptions(scenario="small8", robots=6, steps=5, faults=plan)
+    args = build_parser().parse_args([*role, *experiment_argv(opts), *fault_plan_argv(opts.faults)])
+    assert payload_fault_plan(args) == plan
+    assert _experiment(args).faults == plan and _experiment(args).robots == 6
+
+
+def test_an_agent_without_a_payload_takes_its_fault_options() -> None:
+    args = build_parser().parse_args(["agent", "--id", "0", "--drop", "0.25", "--partition", "0|1@2-3"])
+    assert payload_fault_plan(args) == FaultPlan(drop=0.25, partitions=(Partition.parse("0|1@2-3"),))
+    assert payload_fault_plan(build_parser().parse_args(["sim"])) == FaultPlan()
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["agent", "--ids", "0-2", "--fault-plan", "{drop"], "--fault-plan: not JSON"),
+    (["agent", "--ids", "0-2", "--fault-plan", '{"drop": 0.1}'], "--fault-plan: missing entries"),
+    (["agent", "--ids", "0-2", "--fault-plan", FaultPlan().to_json(), "--drop", "0.1"], "leave out --drop"),
+    (["sim", "--fault-plan", "[]"], "--fault-plan: expected a JSON object"),
+    (["planner", "--fault-plan", FaultPlan().to_json().replace("0.0", "-1.0", 1)], "--fault-plan: drop"),
+    (["sim", "--run-info", "{"], "--run-info: not JSON"),
+    (["sim", "--run-info", "[1]"], "--run-info: expected a JSON object"),
+])
+def test_a_bad_payload_is_a_one_line_error_and_exit_2(argv: list[str], match: str,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([*argv, "--scenario", "small8"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith(f"swarm {argv[0]}: error: ") and match in err
