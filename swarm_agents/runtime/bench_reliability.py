@@ -1,7 +1,8 @@
 """``swarm bench reliability``: dec-lct on paper48 over seeds x fault plans, in memory (issue 5).
 
 Every run uses the in-memory transport on the virtual clock (:func:`run.run_memory`), so message delays and
-round deadlines cost no wall time and a run is reproducible. The plans (``PLANS``):
+round deadlines cost no wall time and a run is reproducible. The plans (``PLAN_FACTORIES``, name -> factory;
+``PLANS`` their names in table order):
 
 - ``none``: no fault;
 - ``drop10``, ``drop30``: 10 % / 30 % of agent-to-agent message copies lost, one seeded draw per copy and
@@ -39,7 +40,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,6 @@ from transport.fault import FaultPlan, Partition
 from . import benches
 from .run import RunOptions, run_memory
 
-PLANS = ("none", "drop10", "drop30", "delay20", "delay50j20", "kill", "partition")
 ROUND_TIMEOUT_MS = 150.0
 """Every plan's per-round deadline: twice the longest delay of any plan (70 ms), so a late message is waited
 for and a lost one costs 150 ms. With the memory default (2 s), 40 ADMM rounds that each lose a message would
@@ -62,9 +62,16 @@ DEFAULT_STEPS = 250
 
 @dataclass(frozen=True)
 class Plan:
+    """One fault plan of the bench: the message faults and the kills its runs get."""
+
     name: str
     description: str
-    changes: dict[str, Any]
+    faults: FaultPlan = dataclasses.field(default_factory=FaultPlan)
+    kills: tuple[tuple[int, int], ...] = ()
+
+    def options(self, base: RunOptions) -> RunOptions:
+        """``base`` with this plan's faults and kills."""
+        return dataclasses.replace(base, faults=self.faults, kills=self.kills)
 
 
 def fault_window(steps: int) -> tuple[int, int]:
@@ -75,35 +82,61 @@ def fault_window(steps: int) -> tuple[int, int]:
     return max(1, steps * 2 // 5), max(1, steps // 5)
 
 
+@dataclass(frozen=True)
+class Site:
+    """What a plan factory is given: the bench's scenario, robot count and run length."""
+
+    scenario: str
+    robots: int | None
+    steps: int
+
+    def groups(self) -> list[int]:
+        """Each robot's subgroup."""
+        return [int(g) for g in group_of(load_scenario(self.scenario).with_overrides(robots=self.robots))]
+
+
+def _kill(name: str, site: Site) -> Plan:
+    rid, (at, _) = len(site.groups()) // 2, fault_window(site.steps)
+    return Plan(name, f"robot {rid} killed at step {at}", kills=((rid, at),))
+
+
+def _partition(name: str, site: Site) -> Plan:
+    at, length = fault_window(site.steps)
+    groups = site.groups()
+    n_groups = max(groups) + 1
+    first = {g for g in range(n_groups) if g < (n_groups + 1) // 2}
+    a = frozenset(r for r, g in enumerate(groups) if g in first)
+    b = frozenset(r for r, g in enumerate(groups) if g not in first)
+    if not a or not b:
+        raise ValueError(f"partition plan: cannot split {n_groups} subgroup(s) in two")
+    return Plan(name, f"subgroups {sorted(first)} cut from the rest, steps {at}-{at + length - 1}",
+                FaultPlan(partitions=(Partition((a, b), at, at + length),)))
+
+
+def _messages(description: str, faults: FaultPlan) -> Callable[[str, Site], Plan]:
+    """A plan of message faults alone (the same for every site)."""
+    return lambda name, site: Plan(name, description, faults)
+
+
+PLAN_FACTORIES: Mapping[str, Callable[[str, Site], Plan]] = {
+    "none": _messages("no fault", FaultPlan()),
+    "drop10": _messages("10 % drops", FaultPlan(drop=0.1)),
+    "drop30": _messages("30 % drops", FaultPlan(drop=0.3)),
+    "delay20": _messages("20 ms delay", FaultPlan(delay_ms=20.0)),
+    "delay50j20": _messages("50 +- 20 ms delay", FaultPlan(delay_ms=30.0, jitter_ms=40.0)),
+    "kill": _kill,
+    "partition": _partition,
+}
+"""Each plan's name and the factory that makes it (given the name and the bench's :class:`Site`)."""
+PLANS = tuple(PLAN_FACTORIES)
+
+
 def make_plan(name: str, scenario: str, robots: int | None, steps: int) -> Plan:
-    """The run-option changes of one plan (``PLANS``)."""
-    at, length = fault_window(steps)
-    if name == "none":
-        return Plan(name, "no fault", {})
-    if name == "drop10":
-        return Plan(name, "10 % drops", {"faults": FaultPlan(drop=0.1)})
-    if name == "drop30":
-        return Plan(name, "30 % drops", {"faults": FaultPlan(drop=0.3)})
-    if name == "delay20":
-        return Plan(name, "20 ms delay", {"faults": FaultPlan(delay_ms=20.0)})
-    if name == "delay50j20":
-        return Plan(name, "50 +- 20 ms delay", {"faults": FaultPlan(delay_ms=30.0, jitter_ms=40.0)})
-    groups = [int(g) for g in group_of(load_scenario(scenario).with_overrides(robots=robots))]
-    n = len(groups)
-    if name == "kill":
-        rid = n // 2
-        return Plan(name, f"robot {rid} killed at step {at}", {"kills": ((rid, at),)})
-    if name == "partition":
-        n_groups = max(groups) + 1
-        first = {g for g in range(n_groups) if g < (n_groups + 1) // 2}
-        a = [r for r in range(n) if groups[r] in first]
-        b = [r for r in range(n) if groups[r] not in first]
-        if not a or not b:
-            raise ValueError(f"partition plan: cannot split {n_groups} subgroup(s) in two")
-        spec = f"{','.join(map(str, a))}|{','.join(map(str, b))}@{at}-{at + length}"
-        return Plan(name, f"subgroups {sorted(first)} cut from the rest, steps {at}-{at + length - 1}",
-                    {"faults": FaultPlan(partitions=(Partition.parse(spec),))})
-    raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
+    """The plan called ``name`` (``PLANS``) for this scenario, robot count and run length."""
+    factory = PLAN_FACTORIES.get(name)
+    if factory is None:
+        raise ValueError(f"unknown plan {name!r}: choose from {', '.join(PLANS)}")
+    return factory(name, Site(scenario, robots, steps))
 
 
 def _done(opts: RunOptions) -> dict[str, Any] | None:
@@ -140,7 +173,7 @@ def bench_reliability(seeds: int = 3, steps: int = DEFAULT_STEPS, plans: Sequenc
                       transport="memory", round_timeout_ms=ROUND_TIMEOUT_MS)
     made = [make_plan(name, scenario, robots, steps) for name in plans]
     # seed-major: an interrupted invocation leaves whole seeds, which a rerun with fewer --seeds reuses
-    work = [(plan, seed, dataclasses.replace(base, seed=seed, out=out / f"{plan.name}-s{seed}", **plan.changes))
+    work = [(plan, seed, dataclasses.replace(plan.options(base), seed=seed, out=out / f"{plan.name}-s{seed}"))
             for seed in range(seeds) for plan in made]
     rows: list[tuple[Plan, dict[str, Any]]] = []
 
@@ -187,7 +220,7 @@ def plan_row(plan: Plan, summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     def fallback(key: str) -> int:
         return int(sum((s.get("fallback_steps") or {}).get(key, 0) for s in summaries))
 
-    drop = plan.changes.get("faults", FaultPlan()).drop
+    drop = plan.faults.drop
     copies = {int(s.get("beacon_copies") or 1) for s in summaries} or {1}
     margins = [float(s["min_safety_margin"]) for s in summaries if s.get("min_safety_margin") is not None]
     perturb = [float(s["mean_perturbation"]) for s in summaries if s.get("mean_perturbation") is not None]

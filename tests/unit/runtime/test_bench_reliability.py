@@ -9,7 +9,14 @@ from typing import Any
 import pytest
 
 from swarm_agents.cli import main as swarm_main
-from swarm_agents.runtime.bench_reliability import COLUMNS, PLANS, fault_window, make_plan, parse_plans
+from swarm_agents.runtime.bench_reliability import (
+    COLUMNS,
+    PLAN_FACTORIES,
+    PLANS,
+    fault_window,
+    make_plan,
+    parse_plans,
+)
 from transport.fault import FaultPlan
 
 ROBOTS, STEPS = 12, 15
@@ -30,12 +37,18 @@ def rows_of(md: str) -> dict[str, dict[str, str]]:
 def test_plans_scale_to_short_runs_and_the_partition_splits_by_subgroup() -> None:
     assert fault_window(250) == (100, 30) and fault_window(1000) == (100, 30) and fault_window(15) == (6, 3)
     plan = make_plan("partition", "paper48", None, 250)
-    (part,) = plan.changes["faults"].partitions
+    (part,) = plan.faults.partitions
     sides, window = part.spec().split("@")
     a, b = ({int(r) for r in side.split(",")} for side in sides.split("|"))
     assert window == "100-130" and not a & b and a | b == set(range(48)) and len(a) == len(b) == 24
-    assert make_plan("kill", "paper48", None, 250).changes == {"kills": ((24, 100),)}
-    assert make_plan("delay50j20", "paper48", None, 250).changes == {"faults": FaultPlan(delay_ms=30.0, jitter_ms=40.0)}
+    assert not plan.kills and make_plan("kill", "paper48", None, 250).kills == ((24, 100),)
+    assert make_plan("kill", "paper48", None, 250).faults.is_noop
+    assert make_plan("delay50j20", "paper48", None, 250).faults == FaultPlan(delay_ms=30.0, jitter_ms=40.0)
+    assert make_plan("drop10", "paper48", None, 250).description == "10 % drops"
+    assert PLANS == tuple(PLAN_FACTORIES) == ("none", "drop10", "drop30", "delay20", "delay50j20", "kill", "partition")
+    assert all(make_plan(name, "small8", None, 20).name == name for name in PLANS)
+    with pytest.raises(ValueError, match="unknown plan"):
+        make_plan("flood", "paper48", None, 250)
     assert parse_plans("all") == PLANS and parse_plans("none, kill") == ("none", "kill")
     with pytest.raises(ValueError, match="unknown"):
         parse_plans("none,flood")
