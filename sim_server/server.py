@@ -35,6 +35,7 @@ from transport import codec, keyexpr
 from transport.base import LivelinessSubscription, QoS, Subscription, SubscriptionClosed, Transport
 from transport.droplog import DropLog
 from transport.messages import Command, Observation, Radio, StepTelemetry
+from transport.tasks import task_scope
 
 from .metrics import MetricSpec, StepMetrics, evaluate
 from .rundir import RunDirWriter, StepExtras
@@ -140,19 +141,19 @@ class SimServer:
 
     async def run(self) -> list[StepRecord]:
         sub = await self.transport.subscribe(keyexpr.all_cmds(self.ns))
-        watcher = None if self.alive_sub is None else asyncio.create_task(self._watch(self.alive_sub))
         try:
-            for k in range(self.settings.steps):
-                await self._apply_kills(k)
-                self._apply_liveliness(k)
-                rec = await self._step(k, sub)
-                self.stats.records.append(rec)
-                if self.on_step is not None:
-                    self.on_step(rec)
+            async with task_scope() as scope:  # the liveliness watcher lives as long as the steps
+                if self.alive_sub is not None:
+                    scope.start(self._watch(self.alive_sub), name="sim: liveliness")
+                for k in range(self.settings.steps):
+                    await self._apply_kills(k)
+                    self._apply_liveliness(k)
+                    rec = await self._step(k, sub)
+                    self.stats.records.append(rec)
+                    if self.on_step is not None:
+                        self.on_step(rec)
         finally:
             sub.close()
-            if watcher is not None:
-                watcher.cancel()
         return self.stats.records
 
     async def _watch(self, sub: LivelinessSubscription) -> None:

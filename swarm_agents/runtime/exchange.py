@@ -26,6 +26,7 @@ from collections import defaultdict
 
 from transport import keyexpr
 from transport.base import QoS, Sample, Subscription
+from transport.tasks import task_scope
 
 from .node import NetOptions, open_zenoh, parse_ids, run_main
 
@@ -34,7 +35,6 @@ async def run_exchange_node(ids: tuple[int, ...], graph: dict[int, list[int]], r
                             ns: str, net: NetOptions, selective: bool, payload_bytes: int = 200) -> int:
     zt = await open_zenoh(net)
     inbox: asyncio.Queue[Sample] = asyncio.Queue()
-    pumps: list[asyncio.Task[None]] = []
 
     async def pump(sub: Subscription) -> None:
         with contextlib.suppress(Exception):
@@ -42,46 +42,46 @@ async def run_exchange_node(ids: tuple[int, ...], graph: dict[int, list[int]], r
                 inbox.put_nowait(await sub.get())
 
     try:
-        senders = sorted({j for i in ids for j in graph[i]}) if selective else []
-        keys = [keyexpr.beacon(ns, j) for j in senders] if selective else [keyexpr.all_beacons(ns)]
-        for key in keys:
-            pumps.append(asyncio.create_task(pump(await zt.subscribe(key))))
-        alive = await zt.subscribe_liveliness(keyexpr.all_alive(ns), history=True)
-        tokens = [await zt.declare_token(keyexpr.alive(ns, i)) for i in ids]
-        up: set[int] = set()
-        while len(up) < len(graph):
-            ev = await alive.get()
-            rid = keyexpr.parse_rid(ev.key, "alive")
-            if rid is not None and ev.alive:
-                up.add(rid)
-        got: dict[int, set[int]] = defaultdict(set)  # round -> senders heard
-        pad = b"x" * max(0, payload_bytes - 8)
-        t_start = 0.0
-        received = 0
-        for r in range(rounds):
-            if r == warmup:
-                t_start = time.perf_counter()
-            for i in ids:
-                await zt.publish(keyexpr.beacon(ns, i), struct.pack("<q", r) + pad, QoS.PROTOCOL)
-                got[r].add(i)  # own nodes count as heard
-            while not all(j in got[r] for i in ids for j in graph[i]):
-                sample = await inbox.get()
-                received += 1
-                sender = keyexpr.parse_rid(sample.key, "beacon")
-                if sender is not None:
-                    got[struct.unpack_from("<q", sample.payload)[0]].add(sender)
-            got.pop(r - 1, None)
-        elapsed = time.perf_counter() - t_start
-        result = {"ids": list(ids), "rounds": rounds - warmup, "round_s": elapsed / max(1, rounds - warmup),
-                  "received": received, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-        print(json.dumps(result), flush=True)
-        await asyncio.Event().wait()  # keep serving (neighbours may still need our last message) until killed
-        for tok in tokens:
-            tok.undeclare()
-        return 0
+        async with task_scope() as scope:  # the pumps serve until the node is killed
+            senders = sorted({j for i in ids for j in graph[i]}) if selective else []
+            keys = [keyexpr.beacon(ns, j) for j in senders] if selective else [keyexpr.all_beacons(ns)]
+            for key in keys:
+                scope.start(pump(await zt.subscribe(key)), name=f"exchange: {key}")
+            alive = await zt.subscribe_liveliness(keyexpr.all_alive(ns), history=True)
+            tokens = [await zt.declare_token(keyexpr.alive(ns, i)) for i in ids]
+            up: set[int] = set()
+            while len(up) < len(graph):
+                ev = await alive.get()
+                rid = keyexpr.parse_rid(ev.key, "alive")
+                if rid is not None and ev.alive:
+                    up.add(rid)
+            got: dict[int, set[int]] = defaultdict(set)  # round -> senders heard
+            pad = b"x" * max(0, payload_bytes - 8)
+            t_start = 0.0
+            received = 0
+            for r in range(rounds):
+                if r == warmup:
+                    t_start = time.perf_counter()
+                for i in ids:
+                    await zt.publish(keyexpr.beacon(ns, i), struct.pack("<q", r) + pad, QoS.PROTOCOL)
+                    got[r].add(i)  # own nodes count as heard
+                while not all(j in got[r] for i in ids for j in graph[i]):
+                    sample = await inbox.get()
+                    received += 1
+                    sender = keyexpr.parse_rid(sample.key, "beacon")
+                    if sender is not None:
+                        got[struct.unpack_from("<q", sample.payload)[0]].add(sender)
+                got.pop(r - 1, None)
+            elapsed = time.perf_counter() - t_start
+            result = {"ids": list(ids), "rounds": rounds - warmup, "round_s": elapsed / max(1, rounds - warmup),
+                      "received": received,
+                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            print(json.dumps(result), flush=True)
+            await asyncio.Event().wait()  # keep serving (neighbours may still need our last message) until killed
+            for tok in tokens:
+                tok.undeclare()
+            return 0
     finally:
-        for t in pumps:
-            t.cancel()
         await zt.close()
 
 

@@ -22,6 +22,7 @@ from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import QoS, Subscription, Transport
 from transport.droplog import DropLog
+from transport.tasks import task_scope
 
 
 class PlannerNode:
@@ -56,22 +57,22 @@ class PlannerNode:
                 while True:
                     queue.put_nowait((kind, await sub.get()))
 
-        pumps = [asyncio.create_task(pump("obs", obs_sub)), asyncio.create_task(pump("radio", radio_sub))]
         try:
-            obs: dict[int, dict[int, wire.Observation]] = {}
-            radio: dict[int, wire.Radio] = {}
-            for k in range(steps):
-                while True:
-                    cur_obs = obs.get(k, {})
-                    r_k = radio.get(k)
-                    if r_k is not None and all(r in cur_obs for r in r_k.alive):
-                        break
-                    kind, sample = await queue.get()
-                    self._absorb(kind, sample, k, obs, radio)
-                await self._plan(k, obs.pop(k), radio.pop(k))
+            async with task_scope() as scope:  # the pumps feed the queue until the last step is planned
+                scope.start(pump("obs", obs_sub), name="planner: obs")
+                scope.start(pump("radio", radio_sub), name="planner: radio")
+                obs: dict[int, dict[int, wire.Observation]] = {}
+                radio: dict[int, wire.Radio] = {}
+                for k in range(steps):
+                    while True:
+                        cur_obs = obs.get(k, {})
+                        r_k = radio.get(k)
+                        if r_k is not None and all(r in cur_obs for r in r_k.alive):
+                            break
+                        kind, sample = await queue.get()
+                        self._absorb(kind, sample, k, obs, radio)
+                    await self._plan(k, obs.pop(k), radio.pop(k))
         finally:
-            for p in pumps:
-                p.cancel()
             for s in self._subs:
                 s.close()
 
