@@ -20,7 +20,7 @@ import datetime as _dt
 import json
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,7 @@ from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace
 from transport.memory import MemoryBus, MemoryTransport
 from transport.messages import Message
+from transport.tasks import task_scope
 
 from .host import DROP_DIAG_PREFIX, AgentHost
 from .planner_node import PlannerNode
@@ -210,35 +211,33 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
         "wire_version": Message.VERSION})
     hosts: list[AgentHost] = []
     planner: PlannerNode | None = None
-    workers: list[asyncio.Task[None]] = []
+    rids = list(range(len(p.groups)))
     if p.spec.decentralized:
-        rids = list(range(len(p.groups)))
         # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
         host = AgentHost(make_cores(p, rids), node_t, ns, peer_lost_grace_s=0.0, faults=p.faults,
                          seed=p.opts.seed, close_rounds=lockstep(p))
         hosts.append(host)
         host_of.update(dict.fromkeys(rids, host))
         await host.start()
-        workers = [asyncio.create_task(host.run(), name=f"agent host (robots {rids[0]}..{rids[-1]})")]
-        kill(0)
+        work, name = host.run(), f"agent host (robots {rids[0]}..{rids[-1]})"
     else:
         planner = PlannerNode(p.cfg, p.opts.method, p.groups, node_t, ns)
         await planner.start()
-        workers = [asyncio.create_task(planner.run(p.steps))]
+        work, name = planner.run(p.steps), "planner"
+    stopping = asyncio.Event()
     try:
-        records = await _until_done(sim.run(), workers)
+        async with task_scope() as scope:  # the worker and the sim: a failure of either ends both
+            worker = scope.start(_worker(work, name, stopping), name=name)
+            kill(0)
+            sim_task = scope.start(sim.run(), name="sim")
+            try:
+                records = await sim_task
+            finally:
+                stopping.set()  # a worker failing from here on fails at shutdown
+                for host in hosts:
+                    host.stop()
+            await asyncio.wait({worker}, timeout=1.0)  # let it end on its own (a host stops at its next turn)
     finally:
-        for host in hosts:
-            host.stop()
-        if workers:  # let them end on their own (a host stops at its next turn), then cancel the rest
-            await asyncio.wait(workers, timeout=1.0)
-        for worker in workers:
-            worker.cancel()
-        for worker, res in zip(workers, await asyncio.gather(*workers, return_exceptions=True), strict=True):
-            if isinstance(res, Exception):  # not a CancelledError (a BaseException)
-                # a failure before the sim finished was raised by _until_done; one at shutdown is reported here
-                print(f"warning: {worker.get_name()} failed at shutdown: {type(res).__name__}: {res}",
-                      file=sys.stderr)
         for host in hosts:
             await host.close()
         writer.close()
@@ -267,22 +266,18 @@ class AgentCrashed(RuntimeError):
     """An agent host or the planner raised: the run stops there rather than go on with robots silent."""
 
 
-async def _until_done(sim_run: Any, workers: list[asyncio.Task[None]]) -> list[StepRecord]:
-    """Await the sim's run; if a worker (agent host, planner) fails first, cancel the sim and raise
-    :class:`AgentCrashed` with the worker's exception as its cause (before, the failure was swallowed at
-    shutdown and the sim applied u = 0 to the dead robots for the rest of the run)."""
-    sim_task: asyncio.Task[list[StepRecord]] = asyncio.ensure_future(sim_run)
-    pending: set[asyncio.Future[Any]] = {sim_task, *workers}
-    while not sim_task.done():
-        done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
-        for task in done:
-            if task is sim_task or task.cancelled() or task.exception() is None:
-                continue
-            sim_task.cancel()
-            await asyncio.gather(sim_task, return_exceptions=True)  # the worker's failure is the one to report
-            exc = task.exception()
-            raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
-    return sim_task.result()
+async def _worker(work: Coroutine[Any, Any, None], name: str, stopping: asyncio.Event) -> None:
+    """Run an agent host or the planner beside the sim. A failure before ``stopping`` is set raises
+    :class:`AgentCrashed` with the worker's exception as its cause, and the scope cancels the sim (before, the
+    failure was swallowed at shutdown and the sim applied u = 0 to the dead robots for the rest of the run); a
+    failure once the sim is done is a warning on stderr (the run is complete)."""
+    try:
+        await work
+    except Exception as exc:  # not a CancelledError (a BaseException)
+        if stopping.is_set():
+            print(f"warning: {name} failed at shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return
+        raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
 
 
 def run_memory(opts: RunOptions) -> dict[str, Any]:
