@@ -17,7 +17,7 @@ import asyncio
 import contextlib
 import logging
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 from sim_server.scenario import targets as scenario_targets
@@ -26,6 +26,7 @@ from transport import codec, keyexpr
 from transport import messages as wire
 from transport.base import Subscription, Token
 from transport.bundle import BundlingTransport
+from transport.tasks import task_scope
 
 from .ctl import FAULTS, follow_faults
 from .host import AgentHost, RobotIO
@@ -62,7 +63,6 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
     zt = await open_zenoh(net)
     bundler = BundlingTransport(zt, ns, ids, send=bundle and len(ids) > 1)
     host: AgentHost | None = None
-    follower: asyncio.Task[None] | None = None
     try:
         stop_sub = await zt.subscribe(keyexpr.ctl(ns, STOP))
         faults_sub = await zt.subscribe(keyexpr.ctl(ns, FAULTS))
@@ -71,16 +71,14 @@ async def run_agent_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         host = AgentHost(make_cores(p, list(ids)), bundler, ns, faults=p.faults, seed=opts.seed,
                          close_rounds=lockstep(p))
         bundler.drops = host.drops  # bad bundles count with the host's other bad input
-        follower = asyncio.create_task(follow_faults(faults_sub, host.channel, host.drops))
-        await host.start()  # subscriptions first, liveliness tokens last
-        print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
-              file=sys.stderr, flush=True)
-        worker = asyncio.create_task(host.run())
-        await _serve_until_stop(worker, stop_sub, lambda: _all_done(host, p.steps), linger_s, host.stop)
+        async with task_scope() as scope:  # the plan follower serves as long as the robots do
+            scope.start(follow_faults(faults_sub, host.channel, host.drops), name="agent: fault plans")
+            await host.start()  # subscriptions first, liveliness tokens last
+            print(f"swarm agent: robots {format_ids(ids)} up in {ns} ({opts.scenario}, seed {opts.seed})",
+                  file=sys.stderr, flush=True)
+            await _serve_until_stop(host.run(), stop_sub, lambda: _all_done(host, p.steps), linger_s, host.stop)
         return 0
     finally:
-        if follower is not None:
-            follower.cancel()
         if host is not None:
             host.stop()
             await host.close()
@@ -133,9 +131,8 @@ async def run_robot_node(opts: RunOptions, ids: tuple[int, ...], net: NetOptions
         print(f"swarm agent: robots {format_ids(ids)} up in {ns} without the sim (poses on "
               f"{io.pose_key(ids[0])}, commands on {io.cmd_key(ids[0])}, slot {slot_ms:g} ms)", file=sys.stderr,
               flush=True)
-        worker = asyncio.create_task(host.run(steps))
-        await _serve_until_stop(worker, stop_sub, lambda: steps is not None and _all_done(host, steps), 0.0,
-                                host.stop)
+        await _serve_until_stop(host.run(steps), stop_sub, lambda: steps is not None and _all_done(host, steps),
+                                0.0, host.stop)
         return 0
     finally:
         if host is not None:
@@ -148,37 +145,34 @@ def _all_done(host: AgentHost, steps: int) -> bool:
     return all(host.stats.steps_done.get(r, -1) >= steps - 1 for r in host.cores)
 
 
-async def _serve_until_stop(worker: asyncio.Task[Any], stop_sub: Subscription, done: Callable[[], bool],
+async def _serve_until_stop(work: Coroutine[Any, Any, None], stop_sub: Subscription, done: Callable[[], bool],
                             linger_s: float, stop_worker: Callable[[], None] | None = None) -> None:
-    """Until ``ctl/stop``; once ``done()`` (or the worker returned), at most ``linger_s`` more.
+    """Run ``work`` (the host's or planner's loop) until ``ctl/stop``; once ``done()`` (or the work returned),
+    at most ``linger_s`` more. The work and the stop listener are one task scope: a failure of the work ends the
+    serving with its exception.
 
-    On the way out (also when cancelled) the worker is asked to stop, then cancelled, and waited for a bounded
-    time: on Python 3.11 ``asyncio.wait_for`` can swallow a cancellation that races a result, and a worker
-    that keeps running must not keep the process alive.
+    On the way out (also when cancelled) the work is asked to stop (``stop_worker``) before the scope cancels
+    it: on Python 3.11 ``asyncio.wait_for`` can swallow a cancellation that races a result, and a host loop
+    that swallowed it still returns, at its next turn, once told to stop.
     """
-    stopper = asyncio.create_task(wait_for_stop(stop_sub))
-    try:
-        while True:
-            finished, _ = await asyncio.wait({worker, stopper}, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
-            if stopper in finished:
-                return
-            if worker in finished:
-                exc = worker.exception()
-                if exc is not None:
-                    raise exc
-                break
-            if done():
-                break
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(asyncio.shield(stopper), linger_s)
-        if not stopper.done():
-            log.warning("no stop from the sim within %.0f s of the last step; exiting", linger_s)
-    finally:
-        if stop_worker is not None:
-            stop_worker()
-        for t in (worker, stopper):
-            t.cancel()
-        await asyncio.wait({worker, stopper}, timeout=5.0)
+    async with task_scope() as scope:
+        worker = scope.start(work, name="serve: worker")
+        stopper = scope.start(wait_for_stop(stop_sub), name="serve: ctl/stop")
+        try:
+            while True:
+                finished, _ = await asyncio.wait({worker, stopper}, timeout=0.5,
+                                                 return_when=asyncio.FIRST_COMPLETED)
+                if stopper in finished:
+                    return
+                if worker in finished or done():  # a failed worker has cancelled this block: its scope raises it
+                    break
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(stopper), linger_s)
+            if not stopper.done():
+                log.warning("no stop from the sim within %.0f s of the last step; exiting", linger_s)
+        finally:
+            if stop_worker is not None:
+                stop_worker()
 
 
 async def run_planner_node(opts: RunOptions, net: NetOptions, ns: str, linger_s: float = 30.0) -> int:
@@ -195,8 +189,7 @@ async def run_planner_node(opts: RunOptions, net: NetOptions, ns: str, linger_s:
         tokens = [await zt.declare_token(keyexpr.alive(ns, r)) for r in range(len(p.groups))]
         print(f"swarm planner: {opts.method} for robots 0-{len(p.groups) - 1} up in {ns}", file=sys.stderr,
               flush=True)
-        worker = asyncio.create_task(planner.run(p.steps))
-        await _serve_until_stop(worker, stop_sub, lambda: False, linger_s)
+        await _serve_until_stop(planner.run(p.steps), stop_sub, lambda: False, linger_s)
         return 0
     finally:
         for tok in tokens:
