@@ -128,7 +128,7 @@ class BundlingTransport:
             await self.flush()
         self._out.append((key, bytes(payload)))
         self._out_bytes += len(payload) + len(key) + 8
-        if self._flusher is None:
+        if self._flusher is None:  # bare: a one-shot send at the end of this loop turn; close() cancels it
             self._flusher = asyncio.get_running_loop().create_task(self._flush_soon())
 
     async def _flush_soon(self) -> None:
@@ -153,6 +153,7 @@ class BundlingTransport:
         self._routes.clear()
         if self._bundle_sub is None:
             self._bundle_sub = await self._inner.subscribe(kx.all_bundles(self._ns))
+            # bare: the unbundling pump lives as long as the transport (close() cancels and awaits it)
             self._pump = asyncio.create_task(self._unbundle_all(self._bundle_sub), name=f"bundles:{self._ns}")
         return sub
 

@@ -437,6 +437,8 @@ class FaultyTransport:
         inner_sub = await self._inner.subscribe(keyexpr)
         outer: Subscription = Inbox(keyexpr, on_close=self._forget, on_deliver=self._count_received)
         line = _DelayLine(asyncio.get_running_loop(), outer)
+        # bare: the pump lives as long as this subscription (until it or the transport is closed), not one
+        # block; close() awaits every pump
         task = asyncio.create_task(self._pump(inner_sub, outer, line), name=f"faults:{keyexpr}")
         self._pumps[outer] = (task, inner_sub)
         return outer

@@ -312,7 +312,7 @@ async def check_close_is_idempotent(make_pair: PairFactory) -> None:
         ns = kx.fresh_namespace()
         sub = await a.subscribe(kx.everything(ns))
         lsub = await a.subscribe_liveliness(kx.all_alive(ns))
-        waiter = asyncio.ensure_future(sub.get())
+        waiter = asyncio.ensure_future(sub.get())  # bare: the get() pending across close is what is checked
         await asyncio.sleep(0)
         await a.close()
         await a.close()

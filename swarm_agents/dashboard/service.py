@@ -60,6 +60,8 @@ class Dashboard:
         telemetry = await self.transport.subscribe(keyexpr.all_telemetry(self.ns))
         alive = await self.transport.subscribe_liveliness(keyexpr.all_alive(self.ns), history=True)
         self._subs = [telemetry, alive]
+        # bare tasks: they live from start() to close() (the dashboard's lifetime, not one block's); close()
+        # cancels and awaits them, and an exception one of them raised comes out of close()
         self._tasks = [asyncio.create_task(self._pump(telemetry), name="dashboard-telemetry"),
                        asyncio.create_task(self._pump_alive(alive), name="dashboard-alive")]
         if hasattr(self.transport, "peer_ids"):

@@ -181,14 +181,16 @@ class AgentHost:
             subs += [("pose", key) for key in self._pose_rid]
         if self.channel.use_radio:
             subs.append(("radio", keyexpr.radio(self.ns)))
+        # bare tasks: the pumps live from start() to close(), the host's lifetime rather than one block's (its
+        # callers start it, run it and close it in separate steps); close() cancels and awaits them
         for kind, expr in subs:
             sub = await self.transport.subscribe(expr)
             self._subs.append(sub)
-            self._pumps.append(asyncio.create_task(self._pump(kind, sub)))
+            self._pumps.append(asyncio.create_task(self._pump(kind, sub), name=f"host: {kind} pump"))
         if self.watch_liveliness:
             alive = await self.transport.subscribe_liveliness(keyexpr.all_alive(self.ns), history=False)
             self._alive_sub = alive
-            self._pumps.append(asyncio.create_task(self._watch(alive)))
+            self._pumps.append(asyncio.create_task(self._watch(alive), name="host: liveliness"))
         declare = getattr(self.transport, "declare_publisher", None)  # Zenoh: announce publications up front
         if declare is not None:
             for rid in self.cores:
@@ -264,6 +266,8 @@ class AgentHost:
     async def close(self) -> None:
         for t in self._pumps:
             t.cancel()
+        await asyncio.gather(*self._pumps, return_exceptions=True)  # they end on cancellation (nothing else)
+        self._pumps.clear()
         for s in self._subs:
             s.close()
         if self._alive_sub is not None:

@@ -160,7 +160,7 @@ def run_main(coro: Coroutine[Any, Any, int], role: str) -> int:
 
     async def supervised() -> int:
         loop = asyncio.get_running_loop()
-        task = asyncio.ensure_future(coro)
+        task = asyncio.ensure_future(coro)  # bare: the role's whole program, which a signal cancels
 
         def on_signal(sig: int) -> None:
             got.append(sig)
