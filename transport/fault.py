@@ -24,6 +24,12 @@ reproducible as one without (delays excepted: they are realised in real time wit
   (``keyexpr.sender_rid``), receiver from the wrapper (``receiver_rid``); if any is unknown, no partition
   applies. Robots listed in no group are not partitioned.
 
+A plan travels as a ``Control`` body (``to_body``/``from_body``, for ``<ns>/ctl/faults``) and as one JSON
+object (``to_json``/``from_json``: every field, what the launcher hands each process of a run).
+
+Why one module past 400 lines: the plan, the seeded decision and the wrapper that carries it out are one
+mechanism, and the plan's forms (body, JSON) must agree with the fields the decision reads.
+
 Kept out: process faults (the launcher kills or pauses processes), network-level faults (nftables).
 """
 
