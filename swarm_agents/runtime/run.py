@@ -1,11 +1,12 @@
 """One run end to end: scenario + method -> run directory (docs/outputs.md, "The run directory").
 
-``run_memory`` puts the sim server and either the agents (``dec-lct``) or the central planner (every other
-method) on one in-memory bus in one process, on a virtual-time event loop (deterministic; delays cost no
-wall time). The Zenoh launcher (:mod:`launcher`) reuses :func:`prepare` and :func:`finish`.
+``run_memory`` puts the sim server and either the agents (a decentralised method, ``MethodSpec.decentralized``:
+dec-lct) or the central planner (every other method) on one in-memory bus in one process, on a virtual-time
+event loop (deterministic; delays cost no wall time). The Zenoh launcher (:mod:`launcher`) reuses
+:func:`prepare` and :func:`finish`.
 
-Faults in memory: ``drop``/``delay_ms``/``jitter_ms``/``duplicate`` and ``partitions`` go to the channel of the
-one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
+Faults in memory: the message fault plan (``RunOptions.faults``, a :class:`FaultPlan`) goes to the channel of
+the one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per copy and receiver, with the sim's
 radio, exactly as in each agent process over Zenoh). ``kills``
 ((rid, step) pairs) stop a robot at a step: the sim freezes it (``SimServer.kill_at``) and its host stops its
 core and withdraws its liveliness token when the step before is recorded, so the others get ``PeerLost``.
@@ -19,7 +20,7 @@ import datetime as _dt
 import json
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,10 +34,11 @@ from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
 from swarm_agents.core.config import METHODS, ConfigError, ControlConfig, MethodSpec, method_label
 from transport.droplog import merge_counts
-from transport.fault import FaultPlan, Partition
+from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace
 from transport.memory import MemoryBus, MemoryTransport
 from transport.messages import Message
+from transport.tasks import task_scope
 
 from .host import DROP_DIAG_PREFIX, AgentHost
 from .planner_node import PlannerNode
@@ -77,10 +79,10 @@ class RunOptions:
     estimator: str | None = None
     cov_scale: float | None = None
     sigma: float | None = None
-    drop: float = 0.0
-    delay_ms: float = 0.0
-    jitter_ms: float = 0.0
-    duplicate: float = 0.0
+    faults: FaultPlan = dataclasses.field(default_factory=FaultPlan)
+    """The agent-to-agent message faults (drops, delays, duplicates, partitions), one value from the command line
+    (``cli.options.fault_plan``) to every process of the run; :func:`load` checks its partitions name robots
+    that exist. Default: none."""
     figures: bool = False
     progress: bool = True
     round_timeout_ms: float = 2000.0
@@ -91,8 +93,6 @@ class RunOptions:
     """(robot id, step): the robot dies at the start of that step (memory: see the module docstring)."""
     step_budget_ms: float | None = None
     """Real-time budget of a step (``AgentTiming.step_budget_ns``); None: none."""
-    partitions: tuple[str, ...] = ()
-    """Partition specs (``"0,1|2,3@10-40"``, :meth:`Partition.parse`) for the agent-to-agent fault layer."""
 
 
 @dataclass
@@ -104,6 +104,8 @@ class Prepared:
     out: Path
     steps: int
     faults: FaultPlan
+    spec: MethodSpec
+    """What the method is (``spec.decentralized``: Dec-LCT agents, else one central planner)."""
 
 
 def prepare(opts: RunOptions) -> Prepared:
@@ -132,11 +134,8 @@ def load(opts: RunOptions) -> Prepared:
     cfg = control_config(scenario, overrides)
     MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
     opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
-    try:
-        faults = FaultPlan(drop=opts.drop, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
-                           duplicate=opts.duplicate, partitions=tuple(Partition.parse(sp) for sp in opts.partitions))
-    except ValueError as exc:
-        raise RunError(f"fault options: {exc}") from None
+    spec = MethodSpec.for_method(opts.method, cfg)
+    faults = opts.faults
     for part in faults.partitions:
         outside = sorted(r for g in part.groups for r in g if r >= scenario.n_robots)
         if outside:
@@ -156,7 +155,8 @@ def load(opts: RunOptions) -> Prepared:
         raise RunError(f"--step-budget-ms: must be > 0, got {opts.step_budget_ms}")
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = opts.out or Path("runs") / f"{scenario.name}-{opts.method}-s{opts.seed}-{stamp}"
-    return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults)
+    return Prepared(opts, scenario, cfg, [int(g) for g in group_of(scenario)], out, scenario.world.steps, faults,
+                    spec)
 
 
 def sim_settings(p: Prepared) -> SimSettings:
@@ -211,35 +211,33 @@ async def _run_memory(p: Prepared) -> tuple[list[StepRecord], dict[str, Any]]:
         "wire_version": Message.VERSION})
     hosts: list[AgentHost] = []
     planner: PlannerNode | None = None
-    workers: list[asyncio.Task[None]] = []
-    if p.opts.method == "dec-lct":
-        rids = list(range(len(p.groups)))
+    rids = list(range(len(p.groups)))
+    if p.spec.decentralized:
         # a token on the bus never flaps (no reconnects): a withdrawn one is a lost robot at once
         host = AgentHost(make_cores(p, rids), node_t, ns, peer_lost_grace_s=0.0, faults=p.faults,
                          seed=p.opts.seed, close_rounds=lockstep(p))
         hosts.append(host)
         host_of.update(dict.fromkeys(rids, host))
         await host.start()
-        workers = [asyncio.create_task(host.run(), name=f"agent host (robots {rids[0]}..{rids[-1]})")]
-        kill(0)
+        work, name = host.run(), f"agent host (robots {rids[0]}..{rids[-1]})"
     else:
         planner = PlannerNode(p.cfg, p.opts.method, p.groups, node_t, ns)
         await planner.start()
-        workers = [asyncio.create_task(planner.run(p.steps))]
+        work, name = planner.run(p.steps), "planner"
+    stopping = asyncio.Event()
     try:
-        records = await _until_done(sim.run(), workers)
+        async with task_scope() as scope:  # the worker and the sim: a failure of either ends both
+            worker = scope.start(_worker(work, name, stopping), name=name)
+            kill(0)
+            sim_task = scope.start(sim.run(), name="sim")
+            try:
+                records = await sim_task
+            finally:
+                stopping.set()  # a worker failing from here on fails at shutdown
+                for host in hosts:
+                    host.stop()
+            await asyncio.wait({worker}, timeout=1.0)  # let it end on its own (a host stops at its next turn)
     finally:
-        for host in hosts:
-            host.stop()
-        if workers:  # let them end on their own (a host stops at its next turn), then cancel the rest
-            await asyncio.wait(workers, timeout=1.0)
-        for worker in workers:
-            worker.cancel()
-        for worker, res in zip(workers, await asyncio.gather(*workers, return_exceptions=True), strict=True):
-            if isinstance(res, Exception):  # not a CancelledError (a BaseException)
-                # a failure before the sim finished was raised by _until_done; one at shutdown is reported here
-                print(f"warning: {worker.get_name()} failed at shutdown: {type(res).__name__}: {res}",
-                      file=sys.stderr)
         for host in hosts:
             await host.close()
         writer.close()
@@ -268,22 +266,18 @@ class AgentCrashed(RuntimeError):
     """An agent host or the planner raised: the run stops there rather than go on with robots silent."""
 
 
-async def _until_done(sim_run: Any, workers: list[asyncio.Task[None]]) -> list[StepRecord]:
-    """Await the sim's run; if a worker (agent host, planner) fails first, cancel the sim and raise
-    :class:`AgentCrashed` with the worker's exception as its cause (before, the failure was swallowed at
-    shutdown and the sim applied u = 0 to the dead robots for the rest of the run)."""
-    sim_task: asyncio.Task[list[StepRecord]] = asyncio.ensure_future(sim_run)
-    pending: set[asyncio.Future[Any]] = {sim_task, *workers}
-    while not sim_task.done():
-        done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
-        for task in done:
-            if task is sim_task or task.cancelled() or task.exception() is None:
-                continue
-            sim_task.cancel()
-            await asyncio.gather(sim_task, return_exceptions=True)  # the worker's failure is the one to report
-            exc = task.exception()
-            raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
-    return sim_task.result()
+async def _worker(work: Coroutine[Any, Any, None], name: str, stopping: asyncio.Event) -> None:
+    """Run an agent host or the planner beside the sim. A failure before ``stopping`` is set raises
+    :class:`AgentCrashed` with the worker's exception as its cause, and the scope cancels the sim (before, the
+    failure was swallowed at shutdown and the sim applied u = 0 to the dead robots for the rest of the run); a
+    failure once the sim is done is a warning on stderr (the run is complete)."""
+    try:
+        await work
+    except Exception as exc:  # not a CancelledError (a BaseException)
+        if stopping.is_set():
+            print(f"warning: {name} failed at shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return
+        raise AgentCrashed(f"an agent process task failed: {type(exc).__name__}: {exc}") from exc
 
 
 def run_memory(opts: RunOptions) -> dict[str, Any]:
@@ -382,9 +376,7 @@ def _rounds_per_step(records: list[StepRecord]) -> dict[str, float | None]:
 
 
 def _faults_json(plan: FaultPlan) -> dict[str, Any] | None:
-    if plan.is_noop:
-        return None
-    return {**dataclasses.asdict(plan), "partitions": [pt.spec() for pt in plan.partitions]}
+    return None if plan.is_noop else dict(plan.to_dict())
 
 
 def agent_drops_by_reason(records: list[StepRecord]) -> dict[str, int]:
