@@ -9,6 +9,10 @@ Also here, because they are facts of the scenario rather than of the simulation:
 sector assignment of robots to subgroups and within-group ranks, the task targets c_i(t) (docs/algorithms.md,
 "The experiment") and the check that the initial graph and every subgroup are connected.
 
+A file with a ``[generate]`` table has its grid, groups and obstacles laid out for N robots by
+``sim_server.generator`` (docs/algorithms.md, "Scenarios for N robots"), which builds Scenarios and so imports this
+module; this one imports it inside the two functions that call it.
+
 Kept out: the ``[control]`` table is passed through untouched (the robot side parses it), and nothing
 here draws random numbers or knows about time, processes or transports.
 
@@ -24,7 +28,7 @@ from collections.abc import Mapping, Set
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +37,13 @@ from scipy.sparse.csgraph import connected_components
 
 from sim_server.radio import links
 
+if TYPE_CHECKING:  # the generator builds Scenarios, so it imports this module
+    from sim_server.generator import GridGenerator
+
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "deploy" / "scenarios"
 TASKS = ("rendezvous", "circle")
 LAYOUTS = ("grid",)
+ASSIGNMENTS = ("sectors", "tiles")
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 Point = tuple[float, float]
 
@@ -147,12 +155,29 @@ class InitSpec:
     """``init.center``: the centre of the grid [x, y]. m; default [0, 0]; finite. Also the centre of the angle
     order that assigns robots to subgroups (``group_of``)."""
 
+    assign: str = "sectors"
+    """``init.assign``: how robots are assigned to subgroups (``group_of``). ``"sectors"``: consecutive blocks of the
+    angle order about the grid centre go to the groups in file order (the paper's). ``"tiles"``: the grid is cut
+    into ``init.tiles`` rectangles of cells and group m is tile m (row-major over the tiles), so each group's size
+    must be its tile's count; the generated scenarios use it (``sim_server.generator``). Default ``"sectors"``; one
+    of ``ASSIGNMENTS``."""
+
+    tiles: tuple[int, int] = (1, 1)
+    """``init.tiles``: [columns, rows] of tiles for ``assign = "tiles"``: cell (col, row) is in tile column
+    col * columns // cols and tile row row * rows // init.rows. Default [1, 1]; 1 <= columns <= cols and
+    1 <= rows <= init.rows; ignored by ``"sectors"``."""
+
     def __post_init__(self) -> None:
         _check(self.layout in LAYOUTS, "init.layout", f"must be one of {LAYOUTS}, got {self.layout!r}")
         _check(self.cols >= 1, "init.cols", f"must be an integer >= 1, got {self.cols!r}")
         _check(self.rows >= 1, "init.rows", f"must be an integer >= 1, got {self.rows!r}")
         _finite_pos(self.spacing_m, "init.spacing_m")
         _check(all(math.isfinite(c) for c in self.center), "init.center", "must be finite [x, y]")
+        _check(self.assign in ASSIGNMENTS, "init.assign", f"must be one of {ASSIGNMENTS}, got {self.assign!r}")
+        tx, ty = self.tiles
+        _check(1 <= tx <= self.cols and 1 <= ty <= self.rows, "init.tiles",
+               f"must be [columns, rows] with 1 <= columns <= {self.cols} and 1 <= rows <= {self.rows}, "
+               f"got {list(self.tiles)}")
 
 
 @dataclass(frozen=True)
@@ -299,6 +324,11 @@ class Scenario:
     source_path: Path | None = None
     """The file it was loaded from (error messages name it); None for a scenario built in code. Not a TOML key."""
 
+    generator: GridGenerator | None = None
+    """The ``[generate]`` table of a generated scenario (``sim_server.generator``, which lays out ``init``,
+    ``groups`` and ``world.obstacles`` for N robots and again for every ``with_overrides``); None for a scenario
+    whose file lays them out."""
+
     def __post_init__(self) -> None:
         _check(bool(self.name), "name", "must be a non-empty string")
         _check(len(self.groups) >= 1, "groups", "define at least one [[groups]] table")
@@ -308,6 +338,13 @@ class Scenario:
         _check((self.init.rows - 1) * self.init.cols < n <= cells, "groups.size",
                f"sizes sum to {n} but the {self.init.cols} x {self.init.rows} grid holds "
                f"{(self.init.rows - 1) * self.init.cols + 1}..{cells} robots; fix the sizes or the grid")
+        if self.init.assign == "tiles":
+            tx, ty = self.init.tiles
+            _check(len(self.groups) == tx * ty, "groups", f"init.assign = \"tiles\" with {tx} x {ty} tiles needs "
+                   f"{tx * ty} groups, got {len(self.groups)}")
+            counts = np.bincount(tile_of(self.init, n), minlength=tx * ty).tolist()
+            _check([g.size for g in self.groups] == counts, "groups.size",
+                   f"with init.assign = \"tiles\" each group's size is its tile's count, {counts}")
         _check(all(isinstance(k, str) for k in self.control), "control", "keys must be strings")
         object.__setattr__(self, "control", MappingProxyType(dict(self.control)))
 
@@ -328,9 +365,28 @@ class Scenario:
         ``robots=N`` (if it differs from the file) splits N as evenly as possible over the groups in file
         order (the first N mod M groups get one more) and lays them on a grid of the same pitch and centre
         with cols = ceil(sqrt(4N/3)) and rows = ceil(N/cols), i.e. a 4:3 grid (8 x 6 for N = 48) whose
-        last row may be partly filled. N must be at least the number of groups.
+        last row may be partly filled; with ``init.assign = "tiles"`` each group takes its tile's count. N must
+        be at least the number of groups. A generated scenario (``generator``) is laid out anew for N robots
+        (default its ``generate.robots``) whenever robots, range or noise change, since its spacing follows them.
         """
         out = self
+        if steps is not None:
+            out = self._replace(out, world=self._replace(out.world, steps=steps))
+        if range_m is not None:
+            out = self._replace(out, radio=self._replace(out.radio, range_m=range_m))
+        if cov_scale is not None:
+            out = self._replace(out, noise=self._replace(out.noise, cov_scale=cov_scale))
+        if self.generator is not None:
+            if robots is None and range_m is None and cov_scale is None:
+                return out
+            from sim_server.generator import generate  # imports this module
+
+            gen = self.generator if robots is None else self._replace(self.generator, robots=robots)
+            try:
+                return generate(gen, out.name, out.description, out.world, out.noise, out.radio, out.control,
+                                out.source_path)
+            except ScenarioError as err:
+                raise err.with_source(f"{self._source} (with overrides)") from None
         if robots is not None and robots != self.n_robots:
             m = len(self.groups)
             if robots < m:
@@ -339,14 +395,11 @@ class Scenario:
             sizes = [robots // m + (1 if k < robots % m else 0) for k in range(m)]
             cols = math.ceil(math.sqrt(robots * 4.0 / 3.0))
             rows = math.ceil(robots / cols)
-            groups = tuple(dataclasses.replace(g, size=s) for g, s in zip(self.groups, sizes, strict=True))
-            out = self._replace(out, groups=groups, init=dataclasses.replace(self.init, cols=cols, rows=rows))
-        if steps is not None:
-            out = self._replace(out, world=self._replace(out.world, steps=steps))
-        if range_m is not None:
-            out = self._replace(out, radio=self._replace(out.radio, range_m=range_m))
-        if cov_scale is not None:
-            out = self._replace(out, noise=self._replace(out.noise, cov_scale=cov_scale))
+            init = self._replace(self.init, cols=cols, rows=rows)
+            if init.assign == "tiles":
+                sizes = np.bincount(tile_of(init, robots), minlength=m).tolist()
+            groups = tuple(self._replace(g, size=s) for g, s in zip(self.groups, sizes, strict=True))
+            out = self._replace(out, groups=groups, init=init)
         return out
 
     @property
@@ -418,34 +471,23 @@ def _group(raw: object, k: int) -> GroupSpec:
 
 
 def _parse(raw: dict[str, Any], path: Path) -> Scenario:
+    if "generate" in raw:
+        return _parse_generated(raw, path)
     top = _keys(raw, "", {"name", "world", "init", "groups", "noise", "radio"}, {"description", "control"})
-    w = _keys(top["world"], "world", {"dt_s", "steps", "robot_diameter_m", "obstacle_radius_m"},
-              {"obstacles"})
-    obstacles = w.get("obstacles", [])
-    if not isinstance(obstacles, list):
-        raise ScenarioError("world.obstacles", "must be a list of [x, y] pairs")
-    world = WorldSpec(dt_s=_num(w["dt_s"], "world.dt_s"), steps=_int(w["steps"], "world.steps"),
-                      robot_diameter_m=_num(w["robot_diameter_m"], "world.robot_diameter_m"),
-                      obstacle_radius_m=_num(w["obstacle_radius_m"], "world.obstacle_radius_m"),
-                      obstacles=tuple(_point(o, f"world.obstacles[{k}]") for k, o in enumerate(obstacles)))
-    i = _keys(top["init"], "init", {"layout", "cols", "rows", "spacing_m"}, {"center"})
+    world = _world(top["world"], obstacles=True)
+    i = _keys(top["init"], "init", {"layout", "cols", "rows", "spacing_m"}, {"center", "assign", "tiles"})
+    tiles = i.get("tiles", [1, 1])
+    if not isinstance(tiles, list) or len(tiles) != 2:
+        raise ScenarioError("init.tiles", f"must be a pair [columns, rows], got {tiles!r}")
     init = InitSpec(layout=_str(i["layout"], "init.layout"), cols=_int(i["cols"], "init.cols"),
                     rows=_int(i["rows"], "init.rows"), spacing_m=_num(i["spacing_m"], "init.spacing_m"),
-                    center=_point(i.get("center", [0.0, 0.0]), "init.center"))
+                    center=_point(i.get("center", [0.0, 0.0]), "init.center"),
+                    assign=_str(i.get("assign", "sectors"), "init.assign"),
+                    tiles=(_int(tiles[0], "init.tiles"), _int(tiles[1], "init.tiles")))
     if not isinstance(top["groups"], list):
         raise ScenarioError("groups", "must be an array of tables ([[groups]])")
     groups = tuple(_group(g, k) for k, g in enumerate(top["groups"]))
-    n = _keys(top["noise"], "noise", {"sensor_cov"}, {"cov_scale", "actuation_cov"})
-    noise = NoiseSpec(sensor_cov=_matrix(n["sensor_cov"], "noise.sensor_cov"),
-                      cov_scale=_num(n.get("cov_scale", 1.0), "noise.cov_scale"),
-                      actuation_cov=_matrix(n.get("actuation_cov", [[0.0, 0.0], [0.0, 0.0]]),
-                                            "noise.actuation_cov"))
-    r = _keys(top["radio"], "radio", {"range_m"}, {"link_loss", "los"})
-    radio = RadioSpec(range_m=_num(r["range_m"], "radio.range_m"),
-                      link_loss=_num(r.get("link_loss", 0.0), "radio.link_loss"), los=r.get("los", False))
-    control = top.get("control", {})
-    if not isinstance(control, dict):
-        raise ScenarioError("control", "must be a table")
+    noise, radio, control = _noise(top["noise"]), _radio(top["radio"]), _control(top)
     total = sum(g.size for g in groups)
     if total != init.cols * init.rows:
         raise ScenarioError("groups.size", f"sizes sum to {total} but the {init.cols} x {init.rows} grid has "
@@ -454,6 +496,56 @@ def _parse(raw: dict[str, Any], path: Path) -> Scenario:
     return Scenario(name=_str(top["name"], "name"),
                     description=_str(top.get("description", ""), "description"), world=world, init=init,
                     groups=groups, noise=noise, radio=radio, control=control, source_path=path)
+
+
+def _world(table: object, *, obstacles: bool) -> WorldSpec:
+    w = _keys(table, "world", {"dt_s", "steps", "robot_diameter_m", "obstacle_radius_m"},
+              {"obstacles"} if obstacles else frozenset())
+    listed = w.get("obstacles", [])
+    if not isinstance(listed, list):
+        raise ScenarioError("world.obstacles", "must be a list of [x, y] pairs")
+    return WorldSpec(dt_s=_num(w["dt_s"], "world.dt_s"), steps=_int(w["steps"], "world.steps"),
+                     robot_diameter_m=_num(w["robot_diameter_m"], "world.robot_diameter_m"),
+                     obstacle_radius_m=_num(w["obstacle_radius_m"], "world.obstacle_radius_m"),
+                     obstacles=tuple(_point(o, f"world.obstacles[{k}]") for k, o in enumerate(listed)))
+
+
+def _noise(table: object) -> NoiseSpec:
+    n = _keys(table, "noise", {"sensor_cov"}, {"cov_scale", "actuation_cov"})
+    return NoiseSpec(sensor_cov=_matrix(n["sensor_cov"], "noise.sensor_cov"),
+                     cov_scale=_num(n.get("cov_scale", 1.0), "noise.cov_scale"),
+                     actuation_cov=_matrix(n.get("actuation_cov", [[0.0, 0.0], [0.0, 0.0]]),
+                                           "noise.actuation_cov"))
+
+
+def _radio(table: object) -> RadioSpec:
+    r = _keys(table, "radio", {"range_m"}, {"link_loss", "los"})
+    return RadioSpec(range_m=_num(r["range_m"], "radio.range_m"),
+                     link_loss=_num(r.get("link_loss", 0.0), "radio.link_loss"), los=r.get("los", False))
+
+
+def _control(top: dict[str, Any]) -> dict[str, Any]:
+    control = top.get("control", {})
+    if not isinstance(control, dict):
+        raise ScenarioError("control", "must be a table")
+    return control
+
+
+def _parse_generated(raw: dict[str, Any], path: Path) -> Scenario:
+    """A file with a ``[generate]`` table: no ``[init]``, ``[[groups]]`` or ``world.obstacles`` (generated)."""
+    from sim_server.generator import GridGenerator, generate  # imports this module
+
+    top = _keys(raw, "", {"name", "world", "generate", "noise", "radio"}, {"description", "control"})
+    g = _keys(top["generate"], "generate", {"robots"}, {"robots_per_group", "margin_sigmas", "spread",
+                                                         "period_steps_per_robot", "arena_m", "center",
+                                                         "obstacles"})
+    typed = {"robots": _int, "robots_per_group": _int, "margin_sigmas": _num, "spread": _num,
+             "period_steps_per_robot": _num, "arena_m": _point, "center": _point}
+    given: dict[str, Any] = {k: typed[k](v, f"generate.{k}") if k in typed else v for k, v in g.items()}
+    gen = GridGenerator(**given)  # the key list above is the dataclass's; its own checks do the rest
+    return generate(gen, _str(top["name"], "name"), _str(top.get("description", ""), "description"),
+                    _world(top["world"], obstacles=False), _noise(top["noise"]), _radio(top["radio"]),
+                    _control(top), path)
 
 
 def available_scenarios() -> list[str]:
@@ -503,8 +595,35 @@ def _angle_order(scenario: Scenario) -> NDArray[np.int64]:
     return np.argsort(theta, kind="stable").astype(np.int64)
 
 
+def tile_of(init: InitSpec, n: int) -> NDArray[np.int64]:
+    """Tile index of the first n row-major cells, shape (n,): (row * ty // rows) * tx + col * tx // cols for
+    ``init.tiles`` = (tx, ty) (``init.assign = "tiles"``)."""
+    k = np.arange(n, dtype=np.int64)
+    tx, ty = init.tiles
+    return ((k // init.cols) * ty // init.rows) * tx + (k % init.cols) * tx // init.cols
+
+
+def _tile_order(init: InitSpec, n: int) -> NDArray[np.int64]:
+    """Robot ids sorted by tile, then by atan2(dy, dx) mod 2 pi about the centre of the tile's rectangle of cells
+    (cell units), stable: a circle task's targets then go round in the robots' own angular order."""
+    k = np.arange(n, dtype=np.int64)
+    col, row = k % init.cols, k // init.cols
+    tx, ty = init.tiles
+    tc, tr = col * tx // init.cols, row * ty // init.rows
+
+    def centre(t: NDArray[np.int64], tiles: int, cells: int) -> NDArray[np.float64]:
+        first, nxt = -((-t * cells) // tiles), -((-(t + 1) * cells) // tiles)  # ceil(t cells / tiles)
+        return np.asarray((first + nxt - 1) / 2.0, dtype=np.float64)
+
+    theta = np.mod(np.arctan2(row - centre(tr, ty, init.rows), col - centre(tc, tx, init.cols)), 2.0 * np.pi)
+    return np.lexsort((k, theta, tr * tx + tc)).astype(np.int64)
+
+
 def group_of(scenario: Scenario) -> NDArray[np.int64]:
-    """Subgroup index g(i) of every robot, shape (N,): consecutive blocks of the angle order (9a)."""
+    """Subgroup index g(i) of every robot, shape (N,): consecutive blocks of the angle order (9a), or with
+    ``init.assign = "tiles"`` the robot's tile (``tile_of``)."""
+    if scenario.init.assign == "tiles":
+        return tile_of(scenario.init, scenario.n_robots)
     order = _angle_order(scenario)
     out = np.empty(scenario.n_robots, dtype=np.int64)
     out[order] = np.repeat(np.arange(len(scenario.groups)), [g.size for g in scenario.groups])
@@ -512,8 +631,10 @@ def group_of(scenario: Scenario) -> NDArray[np.int64]:
 
 
 def within_group_index(scenario: Scenario) -> NDArray[np.int64]:
-    """0-based rank of every robot in the angle order within its subgroup, shape (N,) (9a)."""
-    order = _angle_order(scenario)
+    """0-based rank of every robot in the angle order within its subgroup, shape (N,) (9a); with tiles, in the
+    angle order about its tile's centre (``_tile_order``)."""
+    tiles = scenario.init.assign == "tiles"
+    order = _tile_order(scenario.init, scenario.n_robots) if tiles else _angle_order(scenario)
     out = np.empty(scenario.n_robots, dtype=np.int64)
     out[order] = np.concatenate([np.arange(g.size) for g in scenario.groups])
     return out
