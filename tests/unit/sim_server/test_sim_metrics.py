@@ -7,9 +7,10 @@ import math
 import networkx as nx
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import laplacian
 
 from sim_server.metrics import MetricSpec, adjacency, evaluate, lambda2_of
-from sim_server.scenario import ScenarioError, load_scenario
+from sim_server.scenario import ScenarioError, initial_positions, load_scenario
 
 
 def nx_lambda2(x: np.ndarray, r: float, nodes: list[int] | None = None) -> float:
@@ -43,6 +44,54 @@ def test_sparse_lambda2_matches_networkx(seed: int) -> None:
     ref = nx_lambda2(x, 0.5)
     assert ref > 1e-6
     assert abs(lambda2_of(adjacency(x, 0.5), dense_max=50) - ref) <= 1e-8
+
+
+def _connected_geometric(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n uniform points in a square sized for mean degree ~8 at range 0.6, redrawn until connected."""
+    side = 0.6 * math.sqrt(math.pi * n / 8.0)
+    while True:
+        x = rng.uniform(0.0, side, (n, 2))
+        if nx.is_connected(nx.from_scipy_sparse_array(adjacency(x, 0.6))):
+            return x
+
+
+@pytest.mark.parametrize("n", [3, 20, 60, 150, 300])
+def test_sparse_lambda2_equals_dense_on_connected_graphs(n: int) -> None:
+    rng = np.random.default_rng(n)
+    for _ in range(3):
+        adj = adjacency(_connected_geometric(rng, n), 0.6)
+        dense = lambda2_of(adj, dense_max=n)  # eigvalsh
+        sparse = lambda2_of(adj, dense_max=2)  # ARPACK shift-invert, forced
+        assert dense > 0.0
+        assert abs(sparse - dense) <= 1e-9, (sparse, dense)
+
+
+@pytest.mark.parametrize("side", [7, 12, 17])
+def test_sparse_lambda2_equals_dense_on_square_grids_where_it_is_a_double_eigenvalue(side: int) -> None:
+    k = np.arange(side * side)
+    adj = adjacency(np.column_stack([k % side, k // side]).astype(float), 2.0)  # exact integer distances
+    dense = np.linalg.eigvalsh(laplacian(adj).toarray())
+    assert dense[2] - dense[1] < 1e-9  # x and y modes
+    assert abs(lambda2_of(adj, dense_max=2) - dense[1]) <= 1e-9
+    assert abs(lambda2_of(adj, dense_max=side * side) - dense[1]) <= 1e-9
+
+
+@pytest.mark.parametrize("robots", [200, 1000])
+def test_lambda2_of_the_generated_grids_sparse_equals_dense(robots: int) -> None:
+    sc = load_scenario("grid").with_overrides(robots=robots)
+    adj = adjacency(initial_positions(sc), sc.radio.range_m)
+    assert abs(lambda2_of(adj) - float(np.linalg.eigvalsh(laplacian(adj).toarray())[1])) <= 1e-9
+
+
+@pytest.mark.parametrize("n", [20, 150, 300])
+def test_sparse_and_dense_lambda2_are_exactly_zero_when_disconnected(n: int) -> None:
+    rng = np.random.default_rng(100 + n)
+    a, b = _connected_geometric(rng, n // 2), _connected_geometric(rng, n - n // 2)
+    adj = adjacency(np.vstack([a, b + 1000.0]), 0.6)
+    assert lambda2_of(adj, dense_max=2) == 0.0
+    assert lambda2_of(adj, dense_max=n) == 0.0
+    isolated = adjacency(np.vstack([a, [[-1000.0, -1000.0]]]), 0.6)  # one robot out of range
+    assert lambda2_of(isolated, dense_max=2) == 0.0
 
 
 def test_disconnected_graph_has_zero_lambda2() -> None:
