@@ -64,7 +64,8 @@ class PlannerNode:
                 while True:
                     cur_obs = obs.get(k, {})
                     r_k = radio.get(k)
-                    if r_k is not None and all(r in cur_obs for r in r_k.alive):
+                    # the length test first: all() over N robots after each of N arrivals is O(N^2) a step
+                    if r_k is not None and len(cur_obs) >= len(r_k.alive) and all(r in cur_obs for r in r_k.alive):
                         break
                     kind, sample = await queue.get()
                     self._absorb(kind, sample, k, obs, radio)
@@ -93,7 +94,8 @@ class PlannerNode:
 
     async def _plan(self, k: int, obs: dict[int, wire.Observation], radio: wire.Radio) -> None:
         n = self.n
-        alive = sorted(r for r in obs if r in set(radio.alive))
+        alive_set = set(radio.alive)
+        alive = sorted(r for r in obs if r in alive_set)
         x = np.zeros((n, 2))
         cov = np.tile(np.eye(2), (n, 1, 1))
         tgt = np.zeros((n, 2))
@@ -104,9 +106,13 @@ class PlannerNode:
         edges = {(min(i, j), max(i, j)) for i, j in radio.links}
         plan = self.planner.plan(x, cov, tgt, sorted(edges), live=alive)
         infeasible = plan.qp_status not in (None, "optimal")
+        incident_of: dict[int, list[tuple[int, int]]] = {}
+        for e in plan.tree:  # in tree order, as a scan of plan.tree per robot would list them
+            for end in dict.fromkeys(e):
+                incident_of.setdefault(end, []).append(e)
         for r in alive:
             self.last_u[r] = plan.u[r].copy()
-            incident = tuple(e for e in plan.tree if r in e)
+            incident = tuple(incident_of.get(r, ()))
             cmd = wire.Command(rid=r, step=k, u=plan.u[r], u_nom=plan.u_nom[r],
                                diag={"infeasible": int(infeasible), "tree_fallback": int(plan.tree_fallback),
                                      **estimate_diag(x[r], cov[r])}, edges=incident)
