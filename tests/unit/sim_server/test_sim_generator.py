@@ -20,17 +20,9 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.stats import norm
 
+import sim_server.scenario as scenario_lib
 from sim_server.generator import CONTROL_DEFAULTS, spacing_window
-from sim_server.scenario import (
-    Scenario,
-    ScenarioError,
-    check_initial_connectivity,
-    group_of,
-    initial_positions,
-    load_scenario,
-    targets,
-    within_group_index,
-)
+from sim_server.scenario import Scenario, ScenarioError, group_of, initial_positions, load_scenario
 from swarm_agents.cli import main
 from swarm_agents.core import problem
 from swarm_agents.core.config import ControlConfig, MethodSpec
@@ -125,7 +117,7 @@ def test_nearest_neighbour_edges_hold_connectivity_and_connect_every_subgroup(ge
     groups = group_of(sc)
     for m in range(len(sc.groups)):
         assert nx.is_connected(g.subgraph(np.flatnonzero(groups == m).tolist())), sc.groups[m].name
-    check_initial_connectivity(sc)
+    scenario_lib.check_initial_connectivity(sc)
 
 
 def test_subgroups_and_tasks_scale_with_n(generated: Generated) -> None:
@@ -134,7 +126,7 @@ def test_subgroups_and_tasks_scale_with_n(generated: Generated) -> None:
     assert sum(sizes) == sc.n_robots and min(sizes) >= 8 and max(sizes) <= 20
     assert 10 <= sc.n_robots / len(sc.groups) <= 14
     assert {g.task for g in sc.groups} == ({"rendezvous"} if len(sc.groups) == 1 else {"rendezvous", "circle"})
-    g, idx = group_of(sc), within_group_index(sc)
+    g, idx = group_of(sc), scenario_lib.within_group_index(sc)
     c = np.asarray(sc.init.center)
     for m, spec in enumerate(sc.groups):
         members = x[g == m]
@@ -144,7 +136,7 @@ def test_subgroups_and_tasks_scale_with_n(generated: Generated) -> None:
         assert float(np.dot(np.asarray(spec.center) - c - mean, mean)) >= -1e-9
     assert sc.generator is not None
     half = np.asarray(sc.generator.arena_m) / 2.0
-    for pts in (x, targets(sc, 0), sc.world.obstacle_array):
+    for pts in (x, scenario_lib.targets(sc, 0), sc.world.obstacle_array):
         assert bool(np.all(np.abs(pts - c) <= half))
 
 
@@ -217,7 +209,7 @@ def test_tiles_are_the_cell_intervals_and_ranks_go_round_the_tile(robots: int) -
         tr = next(t for t in range(ty) if row_start[t] <= r < row_start[t + 1])
         ref.append(tr * tx + tc)
     assert group_of(sc).tolist() == ref
-    idx = within_group_index(sc)
+    idx = scenario_lib.within_group_index(sc)
     for m in range(tx * ty):
         members = [i for i in range(robots) if ref[i] == m]
         c0, c1 = col_start[m % tx], col_start[m % tx + 1] - 1
