@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-BENCHES = ("core", "admm", "tree", "wire", "runtime", "safety", "reliability", "graph")
+BENCHES = ("core", "admm", "tree", "wire", "runtime", "safety", "reliability", "graph", "scale")
 """The bench names, in the order ``swarm bench --help`` lists them; ``bench_<name>`` is the module."""
 
 Handler = Callable[[argparse.Namespace], int]

@@ -24,7 +24,7 @@ from swarm_agents.runtime.logs import child_flags
 
 COMMANDS = {"run", "report", "bench", "demo", "reproduce", "sim", "agent", "planner", "router", "faults",
             "dashboard", "replay"}
-BENCHES = {"core", "admm", "tree", "wire", "runtime", "safety", "reliability", "graph"}
+BENCHES = {"core", "admm", "tree", "wire", "runtime", "safety", "reliability", "graph", "scale"}
 
 
 def _subcommands(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
