@@ -14,17 +14,13 @@ The agent keeps y_i = (u_i^(i), {u_v^(i)}) - its own control and a copy of each 
 solves a small QP (:mod:`localqp`) per iteration: the pair rows on (own, copy) tightened by delta (6.6.1),
 its obstacle rows, and the 8-gon on the own control and on every copy (6.2). Two variants:
 
-* ``one-exchange`` (6.7, default): solve -> ONE packet (own value, copies, copy duals) -> local dual update ->
-  solve. Unscaled duals lambda_{i,v}. The owner-side dual lambda_{i,i} is the sum of per-link terms
-  mu_{ij} that must equal -lambda_{j,i} (the copy holder's dual). Each packet therefore also carries the
-  sender's copy duals, and the owner re-derives mu_{ij} from j's last dual plus the increment j applies
-  when it receives the owner's current value. Under perfect delivery this is exactly 6.7. When packets are
-  lost the owner's term is corrected by the next packet that arrives, so sum_i lambda_{i,v} = 0 is restored
-  and cannot drift. A link's duals are updated only on the iteration's fresh packet. A stale (reused)
-  value only enters the penalty terms.
-* ``two-exchange`` (6.3): solve -> packet "copies" (u_v^(i) + w_{i,v} to each owner) -> every owner
-  computes z_v = mean over {v} U N_v (summed in id order) -> packet "consensus" (z_v) -> scaled dual update
-  w_{i,v} += u_v^(i) - z_v (only for z values received fresh this iteration) -> solve. Two rounds per iteration.
+* ``one-exchange`` (6.7, default): ONE packet per iteration (own value, copies, copy duals), unscaled duals;
+* ``two-exchange`` (6.3): a "copies" packet, the owners' consensus z, a "consensus" packet; scaled duals.
+
+Each variant is a subclass (:mod:`admm_variants`: :class:`~admm_variants.OneExchange`,
+:class:`~admm_variants.TwoExchange`) that says what its iteration computes and sends; this class holds
+what they share (the partners, the local QP, the half split, the ledger, stopping and the answer), and
+``AdmmAgent(cfg, ...)`` builds the one ``cfg.admm_variant`` names.
 
 Over-relaxation [OURS, Boyd 3.4.3]: the dual and link/consensus updates use a u^(k+1) + (1 - a) z^k, with
 a = ``DEFAULT_RELAXATION[variant]`` (1.8 / 1.5, measured by :mod:`swarm_agents.runtime.bench_admm`; a = 1
@@ -58,7 +54,10 @@ signal of 6.5) > ``converged`` (local terms within tolerance when it stopped) > 
 :func:`admm_sync.run_sync` drives N agents in lock-step through the public API only, with optional dropped packets
 and delivery permutations: the tests' and benchmarks' model of the runtime. Kept out: wire encoding,
 timeouts and clocks (the runtime), which rows exist (:mod:`problem`), the data types (:mod:`admm_types`,
-re-exported here).
+re-exported here), the variants' updates (:mod:`admm_variants`).
+
+Past 400 lines: one state machine whose methods share its per-partner arrays; the variants, the data types
+and the harness are out already, and what is left reads in the order a round runs.
 """
 
 from __future__ import annotations
@@ -66,6 +65,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import ClassVar, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,6 +88,9 @@ __all__ = ["DEFAULT_RELAXATION", "AdmmAgent", "AdmmPacket", "AdmmProtocolError",
            "AdmmWarm", "Applied", "LocalProblem", "Phase", "StopReason"]
 
 F = NDArray[np.float64]
+SlotStart = Literal["value", "own", "zero", "round"]
+"""What a new partner's row of a per-partner array starts at (:meth:`AdmmAgent.rebase`): ``values[p]``, the own
+value u_i^(i), zero, or the current round (``_heard``: not silent yet)."""
 
 _STALL_GAIN = 0.9
 # Over-relaxation alpha (Boyd 3.4.3), measured best per variant (see swarm_agents.runtime.bench_admm); 1 = plain
@@ -137,63 +140,53 @@ class AdmmAgent:
     nominal controls for a cold start). ``stop_streak`` None means a fixed budget of K iterations.
 
     Per-partner state is kept in (m,2) arrays whose rows follow :attr:`coupled_partners` (id order).
+
+    ``AdmmAgent(cfg, problem, ...)`` builds the variant ``cfg.admm_variant`` names (:mod:`admm_variants`);
+    constructing :class:`~admm_variants.OneExchange` or :class:`~admm_variants.TwoExchange` directly picks
+    that one whatever the config says. A variant provides the methods under "what a variant provides".
     """
 
-    # per-coupled-partner arrays (row k belongs to self._coupled[k]); a half-split deletes the row
-    _SLOT_ARRAYS = ("_Y", "_lam", "_mu", "_rx_own", "_rx_copy", "_rx_dual", "_rx_has_dual", "_mid_c", "_mid_o",
-                    "_Z", "_W", "_Z_last", "_rx_a", "_rx_streak", "_heard")
+    variant: ClassVar[AdmmVariant]
+    rounds_per_iteration: ClassVar[int]
+    """Message rounds per iteration (the silence limit tau_max counts iterations)."""
+    _SLOTS: ClassVar[dict[str, SlotStart]] = {"_Y": "value", "_rx_streak": "zero", "_heard": "round"}
+    """The per-coupled-partner arrays (row k belongs to ``self._coupled[k]``; a half split deletes the row), each
+    with what a new partner's row starts at in :meth:`rebase`. A variant adds its own."""
+
+    def __new__(cls, cfg: ControlConfig | None = None, *args: object, **kwargs: object) -> Self:
+        if cls is AdmmAgent:
+            from .admm_variants import VARIANTS  # (they subclass this one)
+
+            if cfg is None:
+                raise TypeError("AdmmAgent() needs a config, which names the variant")
+            return object.__new__(VARIANTS[cfg.admm_variant])  # type: ignore[return-value]
+        return object.__new__(cls)
 
     def __init__(self, cfg: ControlConfig, problem: LocalProblem, warm: Mapping[int, F] | AdmmWarm | None = None,
                  *, stop_streak: int | None = None, relaxation: float | None = None) -> None:
         if stop_streak is not None and stop_streak < 1:
             raise ValueError(f"stop_streak: must be >= 1 or None, got {stop_streak}")
-        relax = DEFAULT_RELAXATION[cfg.admm_variant] if relaxation is None else float(relaxation)
+        relax = DEFAULT_RELAXATION[self.variant] if relaxation is None else float(relaxation)
         if not 0.0 < relax < 2.0:
             raise ValueError(f"relaxation: must lie in (0, 2), got {relax}")
         self._relax = relax
         self.cfg = cfg
         self.problem = problem
-        self.variant: AdmmVariant = cfg.admm_variant
         self.rid = problem.rid
         self._rho = float(cfg.admm_rho)
         self._stop_streak = stop_streak
-        self._rpi = 1 if self.variant == "one-exchange" else 2  # message rounds per iteration
         me, parts = self.rid, problem.partners
         m = len(parts)
 
         w0 = warm if isinstance(warm, AdmmWarm) else AdmmWarm(values={} if warm is None else warm)
-
-        def init(v: int, table: Mapping[int, F] = w0.values, own_default: bool = True) -> F:
-            if v in table:
-                return np.array(table[v], dtype=np.float64).reshape(2)
-            return problem.u_nom.copy() if (v == me and own_default) else np.zeros(2)
-
-        def duals(table: Mapping[int, F]) -> F:
-            return np.array([init(p, table) for p in parts]).reshape(m, 2)
-
         self._coupled: list[int] = list(parts)
         self._slot = {p: k for k, p in enumerate(parts)}
         self._half: list[int] = []
-        own0 = init(me)
-        part0 = np.array([init(p) for p in parts]).reshape(m, 2)
+        own0 = self._warm_value(me, w0.values)
+        part0 = np.array([self._warm_value(p, w0.values) for p in parts]).reshape(m, 2)
         self._own = own0.copy()
         self._Y = part0.copy()                          # copies u_p^(i)
-        # one-exchange: copy duals lambda_{i,p}, owner-side link terms mu_{ip}, values received from p
-        self._lam = duals(w0.copy_duals)
-        self._mu = duals(w0.own_duals)
-        self._rx_own = part0.copy()                     # u_p^(p)
-        self._rx_copy = np.tile(own0, (m, 1))           # u_i^(p)
-        self._rx_dual = -self._mu                       # lambda_{p,i}
-        self._rx_has_dual = np.zeros(m, dtype=bool)
-        self._mid_c = part0.copy()                      # edge variables z_e of the copy links (6.7)
-        self._mid_o = np.tile(own0, (m, 1))             # and of the links to the holders of u_i
-        # two-exchange: consensus values, scaled duals, holders' u_i^(p) + w_{p,i} received by this owner
-        self._z_own, self._z_own_last = own0.copy(), own0.copy()
-        self._w_own = init(me, w0.own_duals, own_default=False)
-        self._Z = part0.copy()
-        self._W = duals(w0.copy_duals)
-        self._Z_last = part0.copy()
-        self._rx_a = np.tile(own0, (m, 1))
+        self._init_variant(w0, own0, part0)
         # bookkeeping
         self._rx_streak = np.zeros(m, dtype=np.int64)
         self._heard = np.zeros(m, dtype=np.int64)
@@ -226,6 +219,17 @@ class AdmmAgent:
         self.min_iter = 0
         """Nor does it stop before this many local solves (the runtime sets it after a :meth:`rebase`, so that the
         changed rows get iterations of their own)."""
+
+    def _warm_value(self, v: int, table: Mapping[int, F], own_default: bool = True) -> F:
+        """``table[v]`` as a fresh (2,) array; absent: u_nom for the own id (``own_default``), else 0."""
+        if v in table:
+            return np.array(table[v], dtype=np.float64).reshape(2)
+        return self.problem.u_nom.copy() if (v == self.rid and own_default) else np.zeros(2)
+
+    def _warm_rows(self, table: Mapping[int, F]) -> F:
+        """One row per partner (id order) from ``table``, 0 where it has none: warm duals."""
+        parts = self.problem.partners
+        return np.array([self._warm_value(p, table) for p in parts]).reshape(len(parts), 2)
 
     # ----------------------------------------------------------------- public API
     @property
@@ -307,20 +311,18 @@ class AdmmAgent:
         coupled = [p for p in problem.partners if p not in self._half]
         slots = [self._slot.get(p, -1) for p in coupled]
 
-        def fresh(name: str, p: int) -> object:
-            if name in ("_Y", "_rx_own", "_mid_c", "_Z", "_Z_last"):
+        def fresh(start: SlotStart, p: int, arr: NDArray[np.generic]) -> object:
+            if start == "value":
                 return np.array(vals.get(p, _ZERO2), dtype=np.float64).reshape(2)
-            if name in ("_rx_copy", "_mid_o", "_rx_a"):
+            if start == "own":
                 return own.copy()
-            if name == "_heard":
+            if start == "round":
                 return self._round  # not silent yet
-            if name == "_rx_has_dual":
-                return False
-            return 0 if name == "_rx_streak" else np.zeros(2)
+            return np.zeros(arr.shape[1:], dtype=arr.dtype)
 
-        for name in self._SLOT_ARRAYS:
+        for name, start in self._SLOTS.items():
             arr = getattr(self, name)
-            rows = [arr[k] if k >= 0 else fresh(name, p) for p, k in zip(coupled, slots, strict=True)]
+            rows = [arr[k] if k >= 0 else fresh(start, p, arr) for p, k in zip(coupled, slots, strict=True)]
             setattr(self, name, np.array(rows, dtype=arr.dtype).reshape((len(coupled), *arr.shape[1:])))
         self.problem = problem
         self._coupled = coupled
@@ -386,30 +388,61 @@ class AdmmAgent:
         if self._stopping:
             self._finish()
             return None
-        tau = self.cfg.admm_tau_max * self._rpi
+        tau = self.cfg.admm_tau_max * self.rounds_per_iteration
         silent = [p for p, h in zip(self._coupled, self._heard.tolist(), strict=True)
                   if p not in self._done and cur - h > tau]
         for p in sorted(set(omitted) | set(silent)):
             self._to_half(p)
         mask = np.array([p in fresh for p in self._coupled], dtype=bool)
-        partner_stopped = bool(self._done)
-        if self.variant == "one-exchange":
-            self._one_exchange_update(mask)
-            self._give()
-            return self._after_iteration(partner_stopped)
-        if cur % 2 == 1:  # message A received: owner computes z_i
-            if partner_stopped and not self.held and self._iter >= self.min_iter:
-                return self._stop("partner")
-            self._consensus()
-            return self._packet("consensus", self._z_own, {}, {})
-        self._two_exchange_update(mask)
-        self._give()
-        return self._after_iteration(partner_stopped)
+        return self._iterate(cur, mask, bool(self._done))
 
     def result(self) -> AdmmResult:
         if self._result is None:
             raise AdmmProtocolError("result() before the agent finished")
         return self._result
+
+    # ----------------------------------------------------------------- what a variant provides
+    def _init_variant(self, warm: AdmmWarm, own0: F, part0: F) -> None:
+        """Set up the variant's own state from the warm start (own0: u_i^(i), part0 (m,2): the copies' start)."""
+        raise NotImplementedError
+
+    def _hessian(self, m: int) -> F:
+        """The diagonal of the local QP's Hessian for m coupled partners (own control first, then the copies)."""
+        raise NotImplementedError
+
+    def _linear_term(self) -> tuple[F, F]:
+        """The local QP's linear term from the current duals and received values: (own (2,), copies (m,2))."""
+        raise NotImplementedError
+
+    def _value_packet(self) -> AdmmPacket:
+        """The packet that follows a local solve."""
+        raise NotImplementedError
+
+    def _expected_phase(self, rnd: int) -> Phase:
+        """The phase of a partner's value packet of round ``rnd``."""
+        raise NotImplementedError
+
+    def _received(self, accepted: Sequence[AdmmPacket]) -> tuple[list[tuple[F, ...]], tuple[str, ...]]:
+        """What this robot reads of the accepted value packets (one tuple of 2-vectors per packet) and the
+        per-partner arrays that store them, in the same order."""
+        raise NotImplementedError
+
+    def _stored(self, slots: list[int] | slice, accepted: Sequence[AdmmPacket]) -> None:
+        """After the accepted packets' values were stored at ``slots``: anything else the variant keeps of them."""
+
+    def _iterate(self, cur: int, fresh: NDArray[np.bool_], partner_stopped: bool) -> AdmmPacket:
+        """The rest of round ``cur`` once its packets are in (``fresh``: per coupled partner, its packet of this
+        round arrived): the updates, and the next packet (the final one when stopping)."""
+        raise NotImplementedError
+
+    def _anchors(self) -> tuple[F, F]:
+        """The owners' last published values (own (2,), per coupled partner (m,2)): what the ledger moves
+        towards and a stopping robot declares (6.6.3). Not copies: callers that keep them copy."""
+        raise NotImplementedError
+
+    def _warm_out(self, splits: Mapping[int, tuple[tuple[int, ...], F]]) -> AdmmWarm:
+        """The carry-over for the next step, with the ledger's ``splits``."""
+        raise NotImplementedError
 
     # ----------------------------------------------------------------- packets
     def _packet(self, phase: Phase, own: F, copies: Mapping[int, F], duals: Mapping[int, F],
@@ -419,20 +452,6 @@ class AdmmAgent:
         gifts = {} if led is None else led.all_gifts()
         return AdmmPacket(self.rid, self._round, self._iter, phase, own.copy(), copies, self._streak, done, duals,
                           gifts, led is not None and led.short)
-
-    def _value_packet(self) -> AdmmPacket:
-        c = self._coupled
-        if self.variant == "one-exchange":
-            Y, lam = self._Y.copy(), self._lam.copy()
-            return self._packet("exchange", self._own, dict(zip(c, Y, strict=True)), dict(zip(c, lam, strict=True)))
-        a = self._relax
-        A = a * self._Y + (1.0 - a) * self._Z + self._W
-        return self._packet("copies", self._own, {p: A[k] for k, p in enumerate(c)}, {})
-
-    def _expected_phase(self, rnd: int) -> Phase:
-        if self.variant == "one-exchange":
-            return "exchange"
-        return "copies" if rnd % 2 == 1 else "consensus"
 
     def _ingest(self, packets: Mapping[int, AdmmPacket], cur: int) -> tuple[set[int], list[int]]:
         """Store every acceptable packet; return (partners fresh this round, partners that omitted us).
@@ -484,15 +503,7 @@ class AdmmAgent:
             self._ledger.receive_many(gifts)
         if not accepted:
             return set(), omitted
-        targets: tuple[str, ...]
-        rows: list[tuple[F, ...]]
-        if self.variant == "one-exchange":
-            rows = [(q.own, q.copies[me], q.duals.get(me, _ZERO2)) for q in accepted]
-            targets = ("_rx_own", "_rx_copy", "_rx_dual")
-        elif accepted[0].phase == "copies":
-            rows, targets = [(q.copies[me],) for q in accepted], ("_rx_a",)
-        else:
-            rows, targets = [(q.own,) for q in accepted], ("_Z",)
+        rows, targets = self._received(accepted)
         width = len(targets)
         block = _as_cube(rows, width)
         if block is None:  # a malformed packet: check them one by one
@@ -515,8 +526,7 @@ class AdmmAgent:
             [slot[q.sender] for q in accepted]
         for t, name in enumerate(targets):
             getattr(self, name)[slots] = block[:, t]
-        if self.variant == "one-exchange":
-            self._rx_has_dual[slots] = [me in q.duals for q in accepted]
+        self._stored(slots, accepted)
         self._rx_streak[slots] = [q.streak for q in accepted]
         self._heard[slots] = [q.round for q in accepted]
         return {q.sender for q in accepted if q.round == cur}, omitted
@@ -525,12 +535,7 @@ class AdmmAgent:
     def _build_qp(self) -> LocalQp:
         A, lo, hi, n_soft = admm_constraints(self.problem, self._coupled, self._half, alpha=self.cfg.alpha_mps,
                                              delta=self.cfg.admm_delta_mps)
-        m, rho = len(self._coupled), self._rho
-        if self.variant == "one-exchange":
-            h = np.concatenate([np.full(2, 2.0 + 2.0 * rho * m), np.full(2 * m, 2.0 * rho)])
-        else:
-            h = np.concatenate([np.full(2, 2.0 + rho), np.full(2 * m, rho)])
-        return LocalQp(h, A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
+        return LocalQp(self._hessian(len(self._coupled)), A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
                        slack_weight=self.cfg.slack_weight)
 
     def split_half(self, p: int) -> None:
@@ -548,7 +553,7 @@ class AdmmAgent:
         k = self._slot.get(p)
         if k is None:
             return
-        for name in self._SLOT_ARRAYS:
+        for name in self._SLOTS:
             setattr(self, name, np.delete(getattr(self, name), k, axis=0))
         self._coupled.remove(p)
         self._slot = {q: j for j, q in enumerate(self._coupled)}
@@ -565,10 +570,7 @@ class AdmmAgent:
         led = self._ledger
         if led is None or not self._coupled:
             return
-        if self.variant == "one-exchange":
-            z_own, z_part = self._own, self._rx_own
-        else:
-            z_own, z_part = self._z_own, self._Z
+        z_own, z_part = self._anchors()
         rs = self._row_slot
         coupled = rs >= 0
         per_row = z_part[np.where(coupled, rs, 0)]
@@ -579,13 +581,8 @@ class AdmmAgent:
 
     def _solve_next(self) -> None:
         """One local QP: 6.7 step (1) or 6.3 step (1) with the current duals and received values."""
-        rho, m = self._rho, len(self._coupled)
-        if self.variant == "one-exchange":
-            f_own = -2.0 * self.problem.u_nom + self._mu.sum(axis=0) - 2.0 * rho * self._mid_o.sum(axis=0)
-            f_cp = self._lam - 2.0 * rho * self._mid_c
-        else:
-            f_own = -2.0 * self.problem.u_nom - rho * (self._z_own - self._w_own)
-            f_cp = -rho * (self._Z - self._W)
+        m = len(self._coupled)
+        f_own, f_cp = self._linear_term()
         f = np.concatenate([f_own, f_cp.reshape(-1)])
         self._f_last = f
         sol = self._qp.solve(f)
@@ -596,58 +593,6 @@ class AdmmAgent:
         self._hist_own.append(self._own)
 
     # ----------------------------------------------------------------- iteration steps
-    def _one_exchange_update(self, fresh: NDArray[np.bool_]) -> None:
-        """6.7 step (3) on the links with a fresh packet, then the local residual terms (6.4)."""
-        rho, own, a = self._rho, self._own, self._relax
-        dc = self._Y - self._rx_own
-        # the whole-array forms below do the same element operations as the masked ones (the common case)
-        if fresh.all():
-            self._lam += (a * rho) * dc
-        else:
-            self._lam[fresh] += (a * rho) * dc[fresh]
-        mirror = fresh & self._rx_has_dual
-        if mirror.all():
-            self._mu[:] = -(self._rx_dual + (a * rho) * (self._rx_copy - own))
-        else:
-            self._mu[mirror] = -(self._rx_dual[mirror] + (a * rho) * (self._rx_copy[mirror] - own))
-            plain = fresh & ~self._rx_has_dual  # partner sent no duals: accumulate locally (plain 6.7)
-            if plain.any():
-                self._mu[plain] += (a * rho) * (own - self._rx_copy[plain])
-        do = own - self._rx_copy
-        mc = (0.5 * a) * (self._Y + self._rx_own) + (1.0 - a) * self._mid_c
-        mo = (0.5 * a) * (own + self._rx_copy) + (1.0 - a) * self._mid_o
-        rc2 = float((dc * dc).sum())
-        s2 = float(((mc - self._mid_c) ** 2).sum() + ((mo - self._mid_o) ** 2).sum())
-        self._mid_c, self._mid_o = mc, mo
-        lam_own = self._mu.sum(axis=0)
-        self._record(r_copy=math.sqrt(rc2), r_local=math.sqrt(rc2 + float((do * do).sum())),
-                     s=2.0 * rho * math.sqrt(s2),  # edge-based ADMM: penalty 2 rho, z = the link midpoints
-                     y_norm=math.sqrt(_sq(own) + float((self._Y ** 2).sum())),
-                     z_norm=math.sqrt(float((mc * mc).sum() + (mo * mo).sum())),
-                     dual_norm=math.sqrt(float((self._lam ** 2).sum()) + _sq(lam_own)))
-
-    def _consensus(self) -> None:
-        """6.3 step (3) at owner i: z_i = mean over {i} U N_i of (u_i^(v) + w_{v,i}), summed in id order."""
-        pos = int(np.searchsorted(np.asarray(self._coupled, dtype=np.int64), self.rid))
-        a = self._relax
-        vals = np.insert(self._rx_a, pos, a * self._own + (1.0 - a) * self._z_own_last + self._w_own, axis=0)
-        self._z_own = vals.sum(axis=0) / vals.shape[0]
-
-    def _two_exchange_update(self, fresh: NDArray[np.bool_]) -> None:
-        """6.3 step (4) for the z values received fresh (and the own z), then the local residual terms."""
-        rho, a = self._rho, self._relax
-        d_own = self._own - self._z_own
-        self._w_own = self._w_own + a * self._own + (1.0 - a) * self._z_own_last - self._z_own
-        D = self._Y - self._Z
-        self._W[fresh] += (a * self._Y + (1.0 - a) * self._Z_last - self._Z)[fresh]
-        r = math.sqrt(_sq(d_own) + float((D * D).sum()))
-        s2 = _sq(self._z_own - self._z_own_last) + float(((self._Z - self._Z_last) ** 2).sum())
-        self._z_own_last, self._Z_last = self._z_own.copy(), self._Z.copy()
-        self._record(r_copy=r, r_local=r, s=rho * math.sqrt(s2),
-                     y_norm=math.sqrt(_sq(self._own) + float((self._Y ** 2).sum())),
-                     z_norm=math.sqrt(_sq(self._z_own) + float((self._Z ** 2).sum())),
-                     dual_norm=rho * math.sqrt(_sq(self._w_own) + float((self._W ** 2).sum())))
-
     def _record(self, *, r_copy: float, r_local: float, s: float, y_norm: float, z_norm: float,
                 dual_norm: float) -> None:
         """Local stopping test of 6.4: r <= sqrt(p) eps_abs + eps_rel max(|y|, |z|), s <= sqrt(p) eps_abs
@@ -678,10 +623,7 @@ class AdmmAgent:
         """Declare the anchors (own values or z, 6.6.3) and send the final packet."""
         self._stopping = True
         self._stop_reason = reason
-        if self.variant == "one-exchange":
-            z_me, z_part = self._own.copy(), self._rx_own.copy()
-        else:
-            z_me, z_part = self._z_own.copy(), self._Z.copy()
+        z_me, z_part = (v.copy() for v in self._anchors())
         self._decl = {p: (z_me, z_part[k]) for k, p in enumerate(self._coupled)}
         return self._packet("final", z_me, {p: zp for p, (_, zp) in self._decl.items()}, {}, done=True)
 
@@ -731,15 +673,8 @@ class AdmmAgent:
         self._result = self._make_result(u, applied, tuple(half))
 
     def _carry_over(self) -> AdmmWarm:
-        c = self._coupled
         splits = {} if self._ledger is None else self._ledger.carry_over()
-        if self.variant == "one-exchange":
-            vals = {self.rid: self._own.copy(), **{p: self._rx_own[k].copy() for k, p in enumerate(c)}}
-            return AdmmWarm(vals, {p: self._lam[k].copy() for k, p in enumerate(c)},
-                            {p: self._mu[k].copy() for k, p in enumerate(c)}, splits)
-        vals = {self.rid: self._z_own.copy(), **{p: self._Z[k].copy() for k, p in enumerate(c)}}
-        return AdmmWarm(vals, {p: self._W[k].copy() for k, p in enumerate(c)}, {self.rid: self._w_own.copy()},
-                        splits)
+        return self._warm_out(splits)
 
     def _status(self) -> AdmmStatus:
         if self._local_status != "solved":
