@@ -430,18 +430,26 @@ class AdmmAgent:
     def _stored(self, slots: list[int] | slice, accepted: Sequence[AdmmPacket]) -> None:
         """After the accepted packets' values were stored at ``slots``: anything else the variant keeps of them."""
 
-    def _iterate(self, cur: int, fresh: NDArray[np.bool_], partner_stopped: bool) -> AdmmPacket:
-        """The rest of round ``cur`` once its packets are in (``fresh``: per coupled partner, its packet of this
-        round arrived): the updates, and the next packet (the final one when stopping)."""
+    def _update(self, fresh: NDArray[np.bool_]) -> None:
+        """The dual update of an iteration (``fresh``: per coupled partner, its packet of this round arrived),
+        then the local residual terms (:meth:`_record`)."""
         raise NotImplementedError
+
+    def _iterate(self, cur: int, fresh: NDArray[np.bool_], partner_stopped: bool) -> AdmmPacket:
+        """The rest of round ``cur`` once its packets are in: the dual update, the ledger's gifts, then the final
+        packet (stopping) or the next local solve and its packet. A variant with more rounds per iteration
+        adds its other rounds here."""
+        self._update(fresh)
+        self._give()
+        return self._after_iteration(partner_stopped)
 
     def _anchors(self) -> tuple[F, F]:
         """The owners' last published values (own (2,), per coupled partner (m,2)): what the ledger moves
         towards and a stopping robot declares (6.6.3). Not copies: callers that keep them copy."""
         raise NotImplementedError
 
-    def _warm_out(self, splits: Mapping[int, tuple[tuple[int, ...], F]]) -> AdmmWarm:
-        """The carry-over for the next step, with the ledger's ``splits``."""
+    def _duals_out(self) -> tuple[dict[int, F], dict[int, F]]:
+        """The duals to carry over to the next step: (``AdmmWarm.copy_duals``, ``AdmmWarm.own_duals``), copies."""
         raise NotImplementedError
 
     # ----------------------------------------------------------------- packets
@@ -674,7 +682,10 @@ class AdmmAgent:
 
     def _carry_over(self) -> AdmmWarm:
         splits = {} if self._ledger is None else self._ledger.carry_over()
-        return self._warm_out(splits)
+        z_me, z_part = self._anchors()
+        vals = {self.rid: z_me.copy(), **{p: z_part[k].copy() for k, p in enumerate(self._coupled)}}
+        copy_duals, own_duals = self._duals_out()
+        return AdmmWarm(vals, copy_duals, own_duals, splits)
 
     def _status(self) -> AdmmStatus:
         if self._local_status != "solved":

@@ -25,7 +25,7 @@ Kept out: everything the variants share (:mod:`admm`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -86,19 +86,12 @@ class OneExchange(AdmmAgent):
     def _stored(self, slots: list[int] | slice, accepted: Sequence[AdmmPacket]) -> None:
         self._rx_has_dual[slots] = [self.rid in q.duals for q in accepted]
 
-    def _iterate(self, cur: int, fresh: NDArray[np.bool_], partner_stopped: bool) -> AdmmPacket:
-        self._update(fresh)
-        self._give()
-        return self._after_iteration(partner_stopped)
-
     def _anchors(self) -> tuple[F, F]:
         return self._own, self._rx_own
 
-    def _warm_out(self, splits: Mapping[int, tuple[tuple[int, ...], F]]) -> AdmmWarm:
+    def _duals_out(self) -> tuple[dict[int, F], dict[int, F]]:
         c = self._coupled
-        vals = {self.rid: self._own.copy(), **{p: self._rx_own[k].copy() for k, p in enumerate(c)}}
-        return AdmmWarm(vals, {p: self._lam[k].copy() for k, p in enumerate(c)},
-                        {p: self._mu[k].copy() for k, p in enumerate(c)}, splits)
+        return {p: self._lam[k].copy() for k, p in enumerate(c)}, {p: self._mu[k].copy() for k, p in enumerate(c)}
 
     def _update(self, fresh: NDArray[np.bool_]) -> None:
         """6.7 step (3) on the links with a fresh packet, then the local residual terms (6.4)."""
@@ -180,18 +173,13 @@ class TwoExchange(AdmmAgent):
                 return self._stop("partner")
             self._consensus()
             return self._packet("consensus", self._z_own, {}, {})
-        self._update(fresh)
-        self._give()
-        return self._after_iteration(partner_stopped)
+        return super()._iterate(cur, fresh, partner_stopped)  # message B received: the iteration's second half
 
     def _anchors(self) -> tuple[F, F]:
         return self._z_own, self._Z
 
-    def _warm_out(self, splits: Mapping[int, tuple[tuple[int, ...], F]]) -> AdmmWarm:
-        c = self._coupled
-        vals = {self.rid: self._z_own.copy(), **{p: self._Z[k].copy() for k, p in enumerate(c)}}
-        return AdmmWarm(vals, {p: self._W[k].copy() for k, p in enumerate(c)}, {self.rid: self._w_own.copy()},
-                        splits)
+    def _duals_out(self) -> tuple[dict[int, F], dict[int, F]]:
+        return {p: self._W[k].copy() for k, p in enumerate(self._coupled)}, {self.rid: self._w_own.copy()}
 
     def _consensus(self) -> None:
         """6.3 step (3) at owner i: z_i = mean over {i} U N_i of (u_i^(v) + w_{v,i}), summed in id order."""
