@@ -34,6 +34,9 @@ One control step runs through four phases:
 Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
 lockstep simulation the shell closes every round from what the channel delivered or dropped, so no deadline
 ever fires and the result is a deterministic function of the seed.
+
+AgentCore runs ``dec-lct`` only: every other method fixes its structure centrally and runs in the central
+planner (:mod:`central`; the runtime refuses them for agents), so the core has no fixed-structure rules.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from numpy.typing import NDArray
 
 from . import ownrows, problem
 from .admm import AdmmAgent, AdmmPacket, AdmmWarm, LocalProblem
-from .config import ControlConfig, MethodSpec
+from .config import ConfigError, ControlConfig, MethodSpec
 from .dmst import NodeRecord, TreeProtocol, TreeRound
 from .estimator import Estimator, make_estimator
 from .tree import Edge, canonical
@@ -255,6 +258,8 @@ class AgentCore:
         self.n = n_robots
         self.cfg = cfg
         self.spec = MethodSpec.for_method(method, cfg)
+        if not self.spec.decentralized:
+            raise ConfigError(f"method: AgentCore runs dec-lct only; {method} runs in the central planner")
         self.timing = timing or AgentTiming()
         self.estimator: Estimator = make_estimator(cfg.estimator, cfg.dt_s, np.asarray(cfg.actuation_cov))
         self.now_ns = 0
@@ -437,8 +442,6 @@ class AgentCore:
         if self.timing.step_budget_ns is not None:
             s.budget_ns = self.now_ns + self.timing.step_budget_ns
         self._arm(s)
-        if not self.spec.constrained:
-            return self._finish(s, s.u_nom, {})
         beacon = BeaconOut(s.step, s.x_hat, s.cov, s.u_nom, self.group,
                            tuple(e for e in self.prev_tree if self.rid in e))
         return [Publish("beacon", s.step, beacon)] * self.cfg.beacon_copies
@@ -501,15 +504,11 @@ class AgentCore:
     def _tree_send(self, s: _StepState) -> list[Effect]:
         assert s.tree is not None
         self._arm(s)
-        if self.spec.tree != "lct":
-            return []
         return [Publish("tree", s.step, s.tree.outgoing())]
 
     def _tree_round(self, s: _StepState) -> list[Effect]:
         proto = s.tree
         assert proto is not None
-        if self.spec.tree != "lct":  # fixed structures: the first step's tree/graph, kept
-            return self._start_admm(s)
         if self._tree_over(s):
             return self._start_admm(s)
         r = proto.round
@@ -563,17 +562,10 @@ class AgentCore:
         return all(j in gone for j in proto.waiting_for())
 
     def _enforced_edges(self, s: _StepState) -> tuple[Edge, ...]:
+        """The handshake: the enforced incident edges (the previous tree's when the agreement found none)."""
         proto = s.tree
         assert proto is not None
-        if self.spec.tree == "lct":
-            heard = self._heard(s) + list(self._stale_partners(s))
-            return proto.enforced(heard=heard)
-        if s.step == 0 or not self.prev_tree:
-            if self.spec.tree == "fixed-graph":
-                return tuple(canonical(self.rid, j) for j in proto.neighbours)
-            # fixed-lct: the initial tree, from the first step's flooding
-            raise NotImplementedError("fixed-lct over agents: use --transport memory with the central planner")
-        return tuple(e for e in self.prev_tree if self.rid in e)
+        return proto.enforced(heard=self._heard(s) + list(self._stale_partners(s)))
 
     def _start_admm(self, s: _StepState, tree_live: bool = False) -> list[Effect]:
         """Build the step's rows and start C-ADMM. ``tree_live``: the tree agreement goes on inside the C-ADMM
@@ -843,14 +835,14 @@ class AgentCore:
 
     def awaiting(self) -> Awaiting | None:
         """The round this robot is in and whom it still waits for, or None when it waits for no round (idle,
-        done, or a fixed-structure method's tree phase). The shell closes the round (:class:`RoundClosed`)
+        done). The shell closes the round (:class:`RoundClosed`)
         once the channel will deliver nothing more of it."""
         s = self.s
         if s is None:
             return None
         if s.phase == "beacon":
             return Awaiting(s.step, "beacon", 0, None)
-        if s.phase == "tree" and s.tree is not None and self.spec.tree == "lct":
+        if s.phase == "tree" and s.tree is not None:
             r = s.tree.round
             got = self._tree_buf.get(r, {})
             return Awaiting(s.step, "tree", r,

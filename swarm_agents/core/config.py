@@ -425,7 +425,7 @@ class MethodSpec:
 
     constrained: bool = True
     """False for ``nominal`` alone: each robot applies its u_nom (no rows, no tree, no messages).
-    Default true. Read by ``core.central.CentralPlanner`` and ``core.agent``."""
+    Default true. Read by ``core.central.CentralPlanner``."""
 
     conn_rows: RowFamily = "certified"
     """The row family the method builds (despite the name, the safety and obstacle rows follow it too:
@@ -436,7 +436,7 @@ class MethodSpec:
     tree: Literal["lct", "fixed-lct", "fixed-graph"] = "lct"
     """Which connectivity edges are enforced: ``lct`` the tree chosen anew every step (centrally, or by the Dec-LCT
     agreement), ``fixed-lct`` the first step's tree kept, ``fixed-graph`` every eligible edge of the first step's
-    graph kept. Default ``lct``; one of the three. Read by ``core.central`` (``select_tree``) and ``core.agent``.
+    graph kept. Default ``lct``; one of the three. Read by ``core.central`` (``select_tree``).
     docs/algorithms.md, "The least-constraining tree"."""
 
     safety_z: bool = True
@@ -447,7 +447,8 @@ class MethodSpec:
 
     decentralized: bool = False
     """True for ``dec-lct`` alone: the agents solve the step (Dec-LCT agreement and C-ADMM); the central planner
-    refuses such a spec. Default false. Read by ``core.central.CentralPlanner``."""
+    refuses such a spec. Default false. Read by ``core.central.CentralPlanner`` and ``core.agent.AgentCore`` (which
+    refuses any other spec)."""
 
     notes: tuple[str, ...] = field(default_factory=tuple)
     """Free-text remarks on the method. Default empty; ``for_method`` sets none and nothing reads them."""
