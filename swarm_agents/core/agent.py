@@ -2,8 +2,9 @@
 
 docs/algorithms.md, "One robot's step".
 
-Theory of operation. The shell feeds events to :meth:`AgentCore.handle`, which returns effects
-(:class:`Publish` of a message, :class:`CommandOut`, and the next deadline :class:`WakeAt`). The events are
+Theory of operation. The shell feeds events to :meth:`AgentCore.handle`, which returns effects (a message to
+publish, :class:`PublishBeacon`, :class:`PublishTree` or :class:`PublishAdmm`; the step's command,
+:class:`SendCommand`; and the next deadline, :class:`WakeAt`; all in :mod:`agent_events`). The events are
 exactly what a real robot has (docs/architecture.md, "What a robot knows"): its own measurement
 (:class:`ObsIn`, from the sim or the robot's own localization; ``x_meas=None`` when the step's measurement
 was unusable), the messages that reached it (:class:`BeaconIn`, :class:`TreeIn`, :class:`AdmmIn`), liveliness
@@ -29,7 +30,8 @@ One control step runs through four phases:
    handshake keeps when the agreement fails), is held from stopping until the agreement ends, and then
    continues on the agreed tree's rows (:meth:`AdmmAgent.rebase`; docs/algorithms.md, "Tree and C-ADMM in
    the same rounds").
-4. ``done``: publish the command with the step's diagnostics; wait for the next observation.
+4. ``done``: send the command with the step's diagnostics (:class:`~agent_diag.StepDiag`); wait for the next
+   observation.
 
 Messages of later steps or rounds are buffered; messages of earlier steps are counted and dropped. In
 lockstep simulation the shell closes every round from what the channel delivered or dropped, so no deadline
@@ -52,10 +54,38 @@ from numpy.typing import NDArray
 
 from . import ownrows, problem
 from .admm import AdmmAgent, AdmmPacket, AdmmWarm, LocalProblem
+from .agent_diag import EstimateDiag, StepDiag, estimate_diag
+from .agent_events import (
+    AdmmIn,
+    AgentTiming,
+    Awaiting,
+    BeaconIn,
+    BeaconOut,
+    Effect,
+    Event,
+    ObsIn,
+    PeerFound,
+    PeerLost,
+    Publish,
+    PublishAdmm,
+    PublishBeacon,
+    PublishTree,
+    RoundClosed,
+    RoundPhase,
+    SendCommand,
+    Tick,
+    TreeIn,
+    WakeAt,
+)
 from .config import ConfigError, ControlConfig, MethodSpec
 from .dmst import NodeRecord, TreeProtocol, TreeRound
 from .estimator import Estimator, make_estimator
 from .tree import Edge, canonical
+
+__all__ = ["AdmmIn", "AdmmPacket", "AgentCore", "AgentTiming", "Awaiting", "BeaconIn", "BeaconOut", "Effect",
+           "EstimateDiag", "Event", "NoEstimate", "ObsIn", "PeerFound", "PeerLost", "Phase", "Publish",
+           "PublishAdmm", "PublishBeacon", "PublishTree", "RoundClosed", "RoundPhase", "SendCommand", "StepDiag",
+           "Tick", "TreeIn", "WakeAt", "estimate_diag"]
 
 F = NDArray[np.float64]
 Phase = Literal["idle", "beacon", "tree", "admm", "done"]
@@ -63,142 +93,6 @@ Phase = Literal["idle", "beacon", "tree", "admm", "done"]
 
 class NoEstimate(ValueError):
     """The robot has no usable measurement and no earlier estimate to carry forward."""
-
-
-def estimate_diag(x_hat: F, cov: F) -> dict[str, float]:
-    """The estimate a command reports, so the sim can grade the estimator (NEES) against truth."""
-    return {"est_x": float(x_hat[0]), "est_y": float(x_hat[1]), "est_cxx": float(cov[0, 0]),
-            "est_cxy": float(cov[0, 1]), "est_cyy": float(cov[1, 1])}
-
-
-# ----------------------------------------------------------------------------------------- events in
-@dataclass(frozen=True)
-class ObsIn:
-    """The robot's own measurement of step ``step`` (``x_meas``/``cov_meas`` None: the step's measurement was
-    unusable; the estimate is the last one moved by the last command, its covariance inflated) and its task
-    target."""
-
-    step: int
-    x_meas: F | None
-    cov_meas: F | None
-    target: F
-
-
-@dataclass(frozen=True)
-class BeaconIn:
-    sender: int
-    step: int
-    x_hat: F
-    cov: F
-    u_nom: F
-    group: int
-    tree_edges: tuple[Edge, ...]
-
-
-@dataclass(frozen=True)
-class TreeIn:
-    step: int
-    msg: TreeRound
-
-
-@dataclass(frozen=True)
-class AdmmIn:
-    step: int
-    packet: AdmmPacket
-
-
-@dataclass(frozen=True)
-class Tick:
-    now_ns: int
-
-
-@dataclass(frozen=True)
-class PeerLost:
-    """Robot ``rid``'s liveliness token is gone (it died or left)."""
-
-    rid: int
-
-
-@dataclass(frozen=True)
-class PeerFound:
-    """Robot ``rid``'s liveliness token (re)appeared."""
-
-    rid: int
-
-
-RoundPhase = Literal["beacon", "tree", "admm"]
-
-
-@dataclass(frozen=True)
-class RoundClosed:
-    """The shell ends round ``round`` of ``phase`` in step ``step``: what arrived is all there will be."""
-
-    step: int
-    phase: RoundPhase
-    round: int = 0
-
-
-@dataclass(frozen=True)
-class Awaiting:
-    """The round a robot is in and the senders it still waits for (``missing`` None: not known to the core,
-    as in the beacon round, where the channel decides who can be heard)."""
-
-    step: int
-    phase: RoundPhase
-    round: int
-    missing: frozenset[int] | None
-
-
-Event = ObsIn | BeaconIn | TreeIn | AdmmIn | Tick | PeerLost | PeerFound | RoundClosed
-
-
-# ------------------------------------------------------------------------------------------ effects
-@dataclass(frozen=True)
-class BeaconOut:
-    step: int
-    x_hat: F
-    cov: F
-    u_nom: F
-    group: int
-    tree_edges: tuple[Edge, ...]
-
-
-@dataclass(frozen=True)
-class Publish:
-    kind: Literal["beacon", "tree", "admm"]
-    step: int
-    body: BeaconOut | TreeRound | AdmmPacket
-
-
-@dataclass(frozen=True)
-class CommandOut:
-    step: int
-    u: F
-    u_nom: F
-    diag: dict[str, float]
-
-
-@dataclass(frozen=True)
-class WakeAt:
-    now_ns: int
-
-
-Effect = Publish | CommandOut | WakeAt
-
-
-@dataclass(frozen=True)
-class AgentTiming:
-    """When rounds end without the shell closing them. ``round_timeout_ns``: the per-round deadline (the slot
-    clock) after which a phase proceeds with what arrived. ``early_close``: end the beacon round as soon as
-    every robot heard in the previous step has answered (real time, real robots); off in lockstep simulation,
-    where the shell closes it from what the channel delivered, so the run stays a function of the seed."""
-
-    round_timeout_ns: int = 2_000_000_000
-    early_close: bool = False
-    step_budget_ns: int | None = None
-    """Real-time budget of a whole step, from the measurement's arrival: when it runs out the robot stops where
-    it is and sends the deadline answer (the split ledger's command over the shares it holds, docs/algorithms.md,
-    "The certified answer"). None: no budget beyond the per-round deadlines."""
 
 
 @dataclass(frozen=True)
@@ -444,7 +338,7 @@ class AgentCore:
         self._arm(s)
         beacon = BeaconOut(s.step, s.x_hat, s.cov, s.u_nom, self.group,
                            tuple(e for e in self.prev_tree if self.rid in e))
-        return [Publish("beacon", s.step, beacon)] * self.cfg.beacon_copies
+        return [PublishBeacon(s.step, beacon)] * self.cfg.beacon_copies
 
     def _beacons_in(self, s: _StepState) -> bool:
         """Early close (``AgentTiming.early_close``): every robot heard last step has answered."""
@@ -504,7 +398,7 @@ class AgentCore:
     def _tree_send(self, s: _StepState) -> list[Effect]:
         assert s.tree is not None
         self._arm(s)
-        return [Publish("tree", s.step, s.tree.outgoing())]
+        return [PublishTree(s.step, s.tree.outgoing())]
 
     def _tree_round(self, s: _StepState) -> list[Effect]:
         proto = s.tree
@@ -607,7 +501,7 @@ class AgentCore:
             s.tree_live = False
             return self._admm_done(s)
         s.admm_round = first.round
-        return [Publish("admm", s.step, self._with_tree(s, first))]
+        return [PublishAdmm(s.step, self._with_tree(s, first))]
 
     def _local_problem(self, s: _StepState, enforced: tuple[Edge, ...]) -> LocalProblem:
         """The robot's rows for this step with ``enforced`` as its tree edges (everything else from
@@ -766,16 +660,16 @@ class AgentCore:
         self._arm(s)
         if nxt is None or agent.finished:
             s.tree_live = False
-            out: list[Effect] = [] if nxt is None else [Publish("admm", s.step, nxt)]
+            out: list[Effect] = [] if nxt is None else [PublishAdmm(s.step, nxt)]
             return out + self._admm_done(s)
-        return [Publish("admm", s.step, nxt)]
+        return [PublishAdmm(s.step, nxt)]
 
     def _deadline_answer(self, s: _StepState, packets: dict[int, AdmmPacket]) -> list[Effect]:
         """Stop C-ADMM now and answer from the shares held (docs/algorithms.md, "The certified answer"); the
         final packet tells the partners (and the channel) that we stopped."""
         assert s.admm is not None
         final = s.admm.interrupt(packets)
-        return ([] if final is None else [Publish("admm", s.step, final)]) + self._admm_done(s)
+        return ([] if final is None else [PublishAdmm(s.step, final)]) + self._admm_done(s)
 
     def _admm_done(self, s: _StepState) -> list[Effect]:
         agent = s.admm
@@ -783,38 +677,24 @@ class AgentCore:
         res = agent.result()
         self.warm = res.warm
         self.prev_tree = s.enforced
-        diag = {
-            "admm_iterations": float(res.iterations),
-            "admm_rounds": float(res.rounds),
-            "admm_residual": float(res.primal_residual_local),
-            "admm_status": float(["converged", "max_iter", "stalled", "local_infeasible"].index(res.status)),
-            "tree_rounds": float(s.tree_rounds),
-            "tree_rebased": float(s.rebased),
-            "gifts_rejected": float(0 if agent.ledger is None else agent.ledger.rejected),
-            "step_rounds": float(1 + s.pre_admm_rounds + res.rounds),
-            "tree_fallback": float(s.tree is not None and s.tree.tree_status() != "ok"),
-            "tree_edges_incident": float(len(s.enforced)),
-            "half_split_partners": float(len(res.half_split_partners) + s.half_split),
-            "static_bodies": float(s.static_bodies),
-            "silent_neighbours": float(s.silent),
-            "anchored": float(res.applied == "anchored"),
-            "certified": float(res.applied == "certified"),
-            "uncertified": float(res.applied == "uncertified"),
-            "deadline_answer": float(res.interrupted),
-            "infeasible": float(res.status == "local_infeasible"),
-            "timeouts": float(s.timeouts),
-            "rounds_closed_by_shell": float(s.shell_closes),
-            "bad_measurements": float(self.bad_measurements),
-            "stale_dropped": float(self.dropped_stale),
-        }
+        assert s.tree is not None and s.x_hat is not None and s.cov is not None
+        diag = StepDiag(
+            admm_iterations=res.iterations, admm_rounds=res.rounds, admm_residual=res.primal_residual_local,
+            admm_status=res.status, tree_rounds=s.tree_rounds, tree_rebased=s.rebased,
+            gifts_rejected=0 if agent.ledger is None else agent.ledger.rejected,
+            step_rounds=1 + s.pre_admm_rounds + res.rounds, tree_fallback=s.tree.tree_status() != "ok",
+            tree_edges_incident=len(s.enforced), half_split_partners=len(res.half_split_partners) + s.half_split,
+            static_bodies=s.static_bodies, silent_neighbours=s.silent, applied=res.applied,
+            deadline_answer=res.interrupted, timeouts=s.timeouts, rounds_closed_by_shell=s.shell_closes,
+            bad_measurements=self.bad_measurements, stale_dropped=self.dropped_stale,
+            estimate=EstimateDiag.of(s.x_hat, s.cov))
         return self._finish(s, res.u, diag)
 
-    def _finish(self, s: _StepState, u: F, diag: dict[str, float]) -> list[Effect]:
-        assert s.u_nom is not None and s.x_hat is not None and s.cov is not None
+    def _finish(self, s: _StepState, u: F, diag: StepDiag) -> list[Effect]:
+        assert s.u_nom is not None
         s.phase = "done"
-        diag = {**diag, **estimate_diag(s.x_hat, s.cov)}
         self.last_u = np.asarray(u, dtype=np.float64)
-        return [CommandOut(s.step, self.last_u, s.u_nom, diag)]
+        return [SendCommand(s.step, self.last_u, s.u_nom, diag)]
 
     # -------------------------------------------------------------------------------- inspection
     def ignores(self, kind: str, sender: int, step: int) -> bool:

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import resource
 import time
@@ -515,21 +514,21 @@ class AgentHost:
                 return  # killed while its effects were going out
             if isinstance(eff, core.WakeAt):
                 self._deadline[rid] = eff.now_ns
-            elif isinstance(eff, core.CommandOut):
+            elif isinstance(eff, core.SendCommand):
                 self._deadline.pop(rid, None)
                 edges = self.cores[rid].enforced_tree()
                 self.stats.published_by[rid] += 1
-                msg: wire.Message = conv.command_to_wire(rid, self._with_host_diag(rid, eff), edges)
+                msg: wire.Message = conv.command_to_wire(rid, eff, edges, self._host_diag(rid))
                 await self._publish(self._cmd_key(rid), msg)
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
-            elif isinstance(eff, core.Publish):
-                if isinstance(eff.body, core.BeaconOut):
+            else:  # PublishBeacon | PublishTree | PublishAdmm
+                if isinstance(eff, core.PublishBeacon):
                     msg, key = conv.beacon_to_wire(rid, eff.body), keyexpr.beacon(self.ns, rid)
-                elif eff.kind == "tree":
-                    msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)  # type: ignore[arg-type]
+                elif isinstance(eff, core.PublishTree):
+                    msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)
                 else:
-                    msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
+                    msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)
                 await self._publish(key, msg)
                 self.stats.published += 1
                 self.stats.published_by[rid] += 1
@@ -540,9 +539,10 @@ class AgentHost:
     async def _publish(self, key: str, msg: wire.Message) -> None:
         await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
 
-    def _with_host_diag(self, rid: int, eff: core.CommandOut) -> core.CommandOut:
+    def _host_diag(self, rid: int) -> dict[str, float]:
+        """What the shell adds to robot ``rid``'s command diagnostics: its timings and counters."""
         clock = self._clocks[rid]
-        diag = {**eff.diag, **clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
+        diag = {**clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
         if rid == self._lead:
             diag["host_bad_dropped"] = float(self.drops.total)
             diag.update({DROP_DIAG_PREFIX + reason: float(n) for reason, n in self.drops.counts().items()})
@@ -552,7 +552,7 @@ class AgentHost:
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
                         host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s)
-        return dataclasses.replace(eff, diag=diag)
+        return diag
 
 
 def _undeclare(tok: object) -> None:

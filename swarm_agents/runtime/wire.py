@@ -70,5 +70,8 @@ def obs_from_wire(m: wire.Observation) -> core.ObsIn:
     return core.ObsIn(m.step, np.asarray(m.x_hat), np.asarray(m.cov), np.asarray(m.target))
 
 
-def command_to_wire(rid: int, c: core.CommandOut, edges: tuple[tuple[int, int], ...]) -> wire.Command:
-    return wire.Command(rid=rid, step=c.step, u=c.u, u_nom=c.u_nom, diag=dict(c.diag), edges=edges)
+def command_to_wire(rid: int, c: core.SendCommand, edges: tuple[tuple[int, int], ...],
+                    extra: dict[str, float] | None = None) -> wire.Command:
+    """The command with its diagnostics' wire form (``StepDiag.to_wire``) and the shell's ``extra`` keys."""
+    diag = c.diag.to_wire() if extra is None else {**c.diag.to_wire(), **extra}
+    return wire.Command(rid=rid, step=c.step, u=c.u, u_nom=c.u_nom, diag=diag, edges=edges)

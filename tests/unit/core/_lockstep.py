@@ -26,21 +26,17 @@ Lose = Callable[[int, int, core.Publish], bool]
 
 def event_of(step: int, sender: int, pub: core.Publish) -> core.Event:
     """The event a receiver gets for ``sender``'s publication ``pub`` of ``step``."""
-    body = pub.body
-    if isinstance(body, core.BeaconOut):
-        return core.BeaconIn(sender, step, body.x_hat, body.cov, body.u_nom, body.group, body.tree_edges)
-    if pub.kind == "tree":
-        return core.TreeIn(step, body)  # type: ignore[arg-type]
-    return core.AdmmIn(step, body)  # type: ignore[arg-type]
-
-
-def _round_of(pub: core.Publish) -> int:
-    return 0 if isinstance(pub.body, core.BeaconOut) else int(pub.body.round)  # type: ignore[union-attr]
+    if isinstance(pub, core.PublishBeacon):
+        b = pub.body
+        return core.BeaconIn(sender, step, b.x_hat, b.cov, b.u_nom, b.group, b.tree_edges)
+    if isinstance(pub, core.PublishTree):
+        return core.TreeIn(step, pub.body)
+    return core.AdmmIn(step, pub.body)
 
 
 def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Sequence[core.Event]],
              nbrs: Mapping[int, Sequence[int]], *, lose: Lose | None = None, rng: random.Random | None = None,
-             now_ns: int = 0, close_rounds: bool | Literal["beacon"] = True) -> tuple[dict[int, core.CommandOut], int]:
+             now_ns: int = 0, close_rounds: bool | Literal["beacon"] = True) -> tuple[dict[int, core.SendCommand], int]:
     """Run step ``k``: robot r first gets ``first[r]`` (its observation, liveliness events), then the messages
     of its neighbours ``nbrs[r]`` minus what ``lose(sender, receiver, publish)`` drops. With ``rng`` a random
     robot gets everything queued for it at once (batched delivery), else robots take one message each in turn.
@@ -49,7 +45,7 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
     the end."""
     inbox: dict[int, deque[core.Event]] = {r: deque() for r in cores}
     wake: dict[int, int] = {}
-    commands: dict[int, core.CommandOut] = {}
+    commands: dict[int, core.SendCommand] = {}
     beacons_out: set[int] = set()
     lost: set[tuple[int, str, int, int]] = set()  # (receiver, kind, sender, round)
     closed: set[tuple[int, str, int]] = set()
@@ -58,20 +54,20 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
 
     def apply(rid: int, effects: list[core.Effect]) -> None:
         for eff in effects:
-            if isinstance(eff, core.CommandOut):
+            if isinstance(eff, core.SendCommand):
                 commands[rid] = eff
                 wake.pop(rid, None)
             elif isinstance(eff, core.WakeAt):
                 wake[rid] = eff.now_ns
-            elif isinstance(eff, core.Publish):
-                if isinstance(eff.body, core.BeaconOut):
+            else:
+                if isinstance(eff, core.PublishBeacon):
                     beacons_out.add(rid)
                 for j in nbrs[rid]:
                     if j not in cores:
                         continue
                     if lose is not None and lose(rid, j, eff):
-                        lost.add((j, eff.kind, rid, _round_of(eff)))
-                        if isinstance(eff.body, core.AdmmPacket) and eff.body.done:
+                        lost.add((j, eff.kind, rid, eff.round))
+                        if isinstance(eff, core.PublishAdmm) and eff.body.done:
                             left.add((j, rid))  # its final packet: it sends j nothing more (as the channel)
                     else:
                         inbox[j].append(event_of(k, rid, eff))
@@ -128,8 +124,8 @@ class CountingCore(core.AgentCore):
     def handle_many(self, events, now_ns=None):  # type: ignore[no-untyped-def]
         out = super().handle_many(events, now_ns)
         for e in out:
-            if isinstance(e, core.Publish) and e.kind != "beacon":
-                self.published.add((e.kind, int(e.body.round)))  # type: ignore[union-attr]
+            if isinstance(e, core.PublishTree | core.PublishAdmm):
+                self.published.add((e.kind, e.round))
         return out
 
 
@@ -138,7 +134,7 @@ def rounds_used(cores: Mapping[int, core.AgentCore]) -> list[int]:
     return [1 + len(cores[r].published) for r in sorted(cores)]  # type: ignore[attr-defined]
 
 
-def assert_certified_rows_hold(cmds: Mapping[int, core.CommandOut], cores: Mapping[int, core.AgentCore],
+def assert_certified_rows_hold(cmds: Mapping[int, core.SendCommand], cores: Mapping[int, core.AgentCore],
                                x: NDArray[np.float64], cov: NDArray[np.float64], links: Sequence[tuple[int, int]],
                                cfg: ControlConfig, label: str) -> None:
     """Wherever both robots of a row are certified, the row of the central problem rebuilt here from the same
@@ -153,7 +149,7 @@ def assert_certified_rows_hold(cmds: Mapping[int, core.CommandOut], cores: Mappi
     u_nom = np.array([cmds[r].u_nom for r in range(n)])  # the nominal controls choose the C-BOX splits
     rows = problem.build_rows(cfg, spec, x, cov, safety, tree, u_nom=u_nom)
     u = np.array([cmds[r].u for r in range(n)])
-    ok = np.array([cmds[r].diag["certified"] == 1.0 for r in range(n)])
+    ok = np.array([cmds[r].diag.certified for r in range(n)])
     pair, single = rows.residuals(u)
     both = ok[rows.pi] & ok[rows.pj]
     conn = rows.kind == problem.CONNECTIVITY

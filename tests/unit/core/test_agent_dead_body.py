@@ -18,7 +18,7 @@ from sim_server.scenario import load_scenario
 from swarm_agents.core import agent as core
 from swarm_agents.runtime.setup import control_config
 
-from ._lockstep import run_step
+from ._lockstep import event_of, run_step
 
 X0 = np.array([0.0, 0.0])
 X1 = np.array([0.3, 0.02])  # in robot 0's way, within R_c
@@ -27,21 +27,11 @@ STEPS = 80
 
 
 def _publishes(effects: list[core.Effect], sender: int, step: int) -> list[core.Event]:
-    out: list[core.Event] = []
-    for e in effects:
-        if isinstance(e, core.Publish):
-            body = e.body
-            if isinstance(body, core.BeaconOut):
-                out.append(core.BeaconIn(sender, step, body.x_hat, body.cov, body.u_nom, body.group, body.tree_edges))
-            elif e.kind == "tree":
-                out.append(core.TreeIn(step, body))  # type: ignore[arg-type]
-            else:
-                out.append(core.AdmmIn(step, body))  # type: ignore[arg-type]
-    return out
+    return [event_of(step, sender, e) for e in effects if isinstance(e, core.Publish)]
 
 
 def _command(effects: list[core.Effect]) -> np.ndarray | None:
-    return next((e.u for e in effects if isinstance(e, core.CommandOut)), None)
+    return next((e.u for e in effects if isinstance(e, core.SendCommand)), None)
 
 
 def _closed_loop(robot1_dies: bool) -> float:

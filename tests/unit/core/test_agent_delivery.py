@@ -67,7 +67,7 @@ def test_batched_delivery_gives_the_same_commands_without_deadlines(seed: int) -
 
 
 def _lossy_step(cores: dict[int, core.AgentCore], obs: Observation, nbrs: list[list[int]],
-                lose: Lose | None) -> dict[int, core.CommandOut]:
+                lose: Lose | None) -> dict[int, core.SendCommand]:
     """Step 0 on a network that loses the messages ``lose(sender, receiver, publish)`` says."""
     first = {r: _obs(0, obs, r) for r in cores}
     return run_step(cores, 0, first, dict(enumerate(nbrs)), lose=lose)[0]
@@ -92,23 +92,23 @@ def test_a_lost_final_tree_message_does_not_hold_the_robot_for_the_whole_round_b
     j = nbrs[i][0]
 
     def lose(sender: int, receiver: int, pub: core.Publish) -> bool:
-        return sender == j and receiver == i and pub.kind == "tree" and pub.body.complete  # type: ignore[union-attr]
+        return sender == j and receiver == i and isinstance(pub, core.PublishTree) and pub.body.complete
 
     # without the channel closing rounds (real time): i notices from j's ADMM packet, at most a deadline or two
     lossy = {r: c for r, c in _run_lossy(swarm(), obs, nbrs, lose, close_rounds=False).items()}
     assert cfg.tree_round_budget >= 20
-    rounds_i = lossy[i].diag["tree_rounds"]
-    assert rounds_i <= perfect[i].diag["tree_rounds"] + 2 < cfg.tree_round_budget
-    assert lossy[i].diag["timeouts"] <= 2
-    assert lossy[j].diag["tree_rounds"] == perfect[j].diag["tree_rounds"]
+    rounds_i = lossy[i].diag.tree_rounds
+    assert rounds_i <= perfect[i].diag.tree_rounds + 2 < cfg.tree_round_budget
+    assert lossy[i].diag.timeouts <= 2
+    assert lossy[j].diag.tree_rounds == perfect[j].diag.tree_rounds
     # with the channel closing rounds (lockstep simulation): the lost message is known lost, no deadline fires
     closed = _run_lossy(swarm(), obs, nbrs, lose, close_rounds=True)
-    assert closed[i].diag["timeouts"] == 0 and closed[i].diag["rounds_closed_by_shell"] >= 1
-    assert closed[i].diag["tree_rounds"] <= perfect[i].diag["tree_rounds"] + 2
+    assert closed[i].diag.timeouts == 0 and closed[i].diag.rounds_closed_by_shell >= 1
+    assert closed[i].diag.tree_rounds <= perfect[i].diag.tree_rounds + 2
 
 
 def _run_lossy(cores: dict[int, core.AgentCore], obs: Observation, nbrs: list[list[int]], lose: Lose,
-               close_rounds: bool) -> dict[int, core.CommandOut]:
+               close_rounds: bool) -> dict[int, core.SendCommand]:
     first = {r: _obs(0, obs, r) for r in cores}
     if close_rounds:
         return run_step(cores, 0, first, dict(enumerate(nbrs)), lose=lose)[0]

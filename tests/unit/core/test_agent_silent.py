@@ -39,7 +39,7 @@ def _closed_loop(lossy: bool) -> tuple[float, float]:
     for k in range(STEPS):
         inbox: dict[int, list[core.Event]] = {
             r: [core.ObsIn(k, x[r].copy(), cov, TARGETS[r])] for r in (0, 1)}
-        cmds: dict[int, core.CommandOut] = {}
+        cmds: dict[int, core.SendCommand] = {}
         while len(cmds) < 2:
             if not any(inbox.values()):  # nothing in flight: let the round deadlines pass
                 now += 2_000_000
@@ -52,13 +52,13 @@ def _closed_loop(lossy: bool) -> tuple[float, float]:
                 if not (lossy and r == 1 and k >= 1):
                     inbox[1 - r] += _publishes(eff, r, k)
                 for e in eff:
-                    if isinstance(e, core.CommandOut):
+                    if isinstance(e, core.SendCommand):
                         cmds[r] = e
                 assert _command(eff) is None or r in cmds
         for r in (0, 1):
             x[r] = x[r] + cfg.dt_s * cmds[r].u
         closest = min(closest, float(np.linalg.norm(x[0] - x[1])))
-        silent = max(silent, cmds[0].diag.get("silent_neighbours", 0.0))
+        silent = max(silent, cmds[0].diag.silent_neighbours)
     assert np.linalg.norm(x[0] - X[0]) > 0.1 and np.linalg.norm(x[1] - X[1]) > 0.1  # both did travel
     return closest, silent
 

@@ -33,7 +33,7 @@ def test_an_unheard_tree_partner_costs_no_round_deadline(overlap: bool) -> None:
     cores = {r: core.AgentCore(r, groups[r], n, cfg, "dec-lct") for r in range(n)}
     world = World(scenario, seed=2)
 
-    def step(k: int, cut: int | None) -> tuple[dict[int, core.CommandOut], int, object, list]:
+    def step(k: int, cut: int | None) -> tuple[dict[int, core.SendCommand], int, object, list]:
         obs = world.observe()
         links = [e for e in world.radio_links() if cut not in e]
         first = {r: [core.ObsIn(k, obs.measured[r], obs.cov[r], obs.targets[r])] for r in cores}
@@ -50,8 +50,8 @@ def test_an_unheard_tree_partner_costs_no_round_deadline(overlap: bool) -> None:
     assert len(cmds) == n
     assert waited == 0, "a round deadline fired"
     for r in (j, *partners):
-        assert cmds[r].diag["timeouts"] == 0
-        assert cmds[r].diag["half_split_partners"] >= (len(partners) if r == j else 1), (r, cmds[r].diag)
+        assert cmds[r].diag.timeouts == 0
+        assert cmds[r].diag.half_split_partners >= (len(partners) if r == j else 1), (r, cmds[r].diag)
         # the edge stays enforced (a partner outside the component keeps its rows, at its last beacon)
         assert any(j in e for e in cores[r].prev_tree), (r, cores[r].prev_tree)
     assert_certified_rows_hold(cmds, cores, obs.measured, obs.cov, links, cfg, f"overlap={overlap}")

@@ -25,7 +25,7 @@ from ._lockstep import CountingCore, assert_certified_rows_hold, rounds_used, ru
 N_ROBOTS = 12
 
 
-def _step0(budget: int, seed: int) -> tuple[dict[int, core.CommandOut], dict[int, core.AgentCore], World]:
+def _step0(budget: int, seed: int) -> tuple[dict[int, core.SendCommand], dict[int, core.AgentCore], World]:
     scenario = load_scenario("paper48").with_overrides(robots=N_ROBOTS, steps=1)
     cfg = dataclasses.replace(control_config(scenario), step_round_budget=budget)
     groups = [int(g) for g in group_of(scenario)]
@@ -45,10 +45,10 @@ def test_no_robot_uses_more_rounds_than_the_budget(budget: int) -> None:
     assert sorted(cmds) == list(range(N_ROBOTS))
     used = rounds_used(cores)
     assert max(used) <= budget
-    assert used == [int(cmds[r].diag["step_rounds"]) for r in cores]  # what summary.json counts
+    assert used == [int(cmds[r].diag.step_rounds) for r in cores]  # what summary.json counts
     _, free, _ = _step0(0, seed=3)
     natural = max(rounds_used(free))
-    cut = sum(c.diag["deadline_answer"] for c in cmds.values())
+    cut = sum(c.diag.deadline_answer for c in cmds.values())
     assert (cut > 0) == (budget < natural)
 
 

@@ -72,10 +72,10 @@ def test_overlapped_agreement_gives_the_central_tree_in_fewer_rounds(seed: int) 
         assert set(ovl_cores[r].prev_tree) == {e for e in ref.edges if r in e}
     # rounds, counted from what the robots published
     used_seq, used_ovl = max(rounds_used(seq_cores)), max(rounds_used(ovl_cores))
-    tree_rounds = max(int(seq[r].diag["tree_rounds"]) for r in seq)
+    tree_rounds = max(int(seq[r].diag.tree_rounds) for r in seq)
     print(f"seed {seed}: rounds {used_seq} -> {used_ovl}, tree rounds {tree_rounds}")
     assert used_ovl <= used_seq - (tree_rounds - 2)
-    assert sum(int(ovl[r].diag["tree_rebased"]) for r in ovl) > 0  # step 0 has no tree in force: rows change
+    assert sum(int(ovl[r].diag.tree_rebased) for r in ovl) > 0  # step 0 has no tree in force: rows change
     # the commands: both solve the central problem of the agreed tree
     rows = problem.build_rows(cfg, spec, x, cov, edges, ref.edges, u_nom=u_nom)
     star = CentralQp(cfg.alpha_mps, cfg.slack_weight).solve(rows, u_nom)
@@ -99,8 +99,8 @@ def test_a_lockstep_step_does_not_depend_on_the_order_messages_arrive_in(overlap
         for r in range(N_ROBOTS):
             assert np.array_equal(got[r].u, ref[r].u), (order, r, got[r].u, ref[r].u)
             assert got_cores[r].prev_tree == ref_cores[r].prev_tree
-            assert got[r].diag["step_rounds"] == ref[r].diag["step_rounds"], (order, r)
-            assert got[r].diag["tree_rebased"] == ref[r].diag["tree_rebased"], (order, r)
+            assert got[r].diag.step_rounds == ref[r].diag.step_rounds, (order, r)
+            assert got[r].diag.tree_rebased == ref[r].diag.tree_rebased, (order, r)
 
 
 @pytest.mark.parametrize(("seed", "drop", "max_iter"), [(3, 0.2, None), (4, 0.4, None), (5, 0.2, 4)])

@@ -114,7 +114,7 @@ def recording_cores() -> Iterator[CoreLog]:
         log.turns[self.rid].append(Turn(now_ns, fed, exact(effects)))
         log.kinds[self.rid].update(type(e).__name__ for e in evs)
         for eff in effects:
-            if isinstance(eff, core.CommandOut):
+            if isinstance(eff, core.SendCommand):
                 log.commands[self.rid][eff.step] = exact(eff)
         return effects
 
@@ -125,7 +125,7 @@ def recording_cores() -> Iterator[CoreLog]:
 
 def decisions(turns: list[Turn]) -> list[bytes]:
     """The publications and commands a core produced, in order (the batching of its input left out)."""
-    return [exact(e) for t in turns for e in pickle.loads(t.effects) if isinstance(e, core.Publish | core.CommandOut)]
+    return [exact(e) for t in turns for e in pickle.loads(t.effects) if isinstance(e, core.Publish | core.SendCommand)]
 
 
 def assert_same_turns(a: list[Turn], b: list[Turn], what: str) -> None:

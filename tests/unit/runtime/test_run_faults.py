@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from sim_server.recording import read_steps
-from swarm_agents.core.agent import CommandOut
+from swarm_agents.core.agent import EstimateDiag, SendCommand, StepDiag
 from swarm_agents.runtime import wire as conv
 from swarm_agents.runtime.host import DROP_DIAG_PREFIX, AgentHost
 from swarm_agents.runtime.run import (
@@ -31,6 +31,11 @@ from transport.base import Sample
 from transport.memory import MemoryBus, MemoryTransport
 
 NS = "swarm/run-faults"
+DIAG = StepDiag(admm_iterations=1, admm_rounds=2, admm_residual=0.0, admm_status="converged", tree_rounds=1,
+                tree_rebased=0, gifts_rejected=0, step_rounds=4, tree_fallback=False, tree_edges_incident=1,
+                half_split_partners=0, static_bodies=0, silent_neighbours=0, applied="certified",
+                deadline_answer=False, timeouts=0, rounds_closed_by_shell=1, bad_measurements=0, stale_dropped=0,
+                estimate=EstimateDiag(0.0, 0.0, 1e-3, 0.0, 1e-3))
 
 
 def test_host_reports_its_drops_per_reason_in_a_valid_command_diag() -> None:
@@ -40,10 +45,10 @@ def test_host_reports_its_drops_per_reason_in_a_valid_command_diag() -> None:
         host._route("beacon", Sample(keyexpr.beacon(NS, 3), b"\xc1"))  # not msgpack
         host._route("beacon", Sample(f"{NS}/agent/x/beacon", b"\x80"))  # a key naming no robot
         host._route("tree", Sample(keyexpr.tree(NS, 3), b"\x80"))  # an empty map: no version
-        eff = CommandOut(0, np.zeros(2), np.zeros(2), {"admm_iterations": 1.0})
-        diag = dict(host._with_host_diag(0, eff).diag)
-        other = dict(host._with_host_diag(1, eff).diag)
-        conv.command_to_wire(0, host._with_host_diag(0, eff), ())  # the wire message accepts the keys
+        eff = SendCommand(0, np.zeros(2), np.zeros(2), DIAG)
+        diag = host._host_diag(0)
+        other = host._host_diag(1)
+        conv.command_to_wire(0, eff, (), host._host_diag(0))  # the wire message accepts the keys
         assert not any(k.startswith(DROP_DIAG_PREFIX) for k in other)  # only the host's lead robot reports
         return diag
 
