@@ -105,15 +105,15 @@ class ControlConfig:
     """R_c, the communication range: pairs measured within it are graph edges (safety pairs and tree candidates),
     and a connectivity row keeps an enforced edge within it. m; default 0.6; > 0 and finite; set from the
     scenario's ``radio.range_m`` (``runtime.setup.control_config``). Read by ``core.problem.candidate_edges``
-    (``core.central``, the benches, ``runtime.rowcheck``), ``core.problem.conn_rows`` and ``core.agent`` (which
-    lost or silent robots are near enough to keep clear of). docs/algorithms.md, "The communication graph"."""
+    (``core.central``, the benches, ``runtime.rowcheck``), ``core.problem.conn_rows`` and ``core.agent_rows``
+    (which lost or silent robots are near enough to keep clear of). docs/algorithms.md, "The communication graph"."""
 
     alpha_mps: float = 0.5
     """Control bound: every command lies in the regular 8-gon inscribed in the disc |u| <= alpha_mps, and the
     nominal control is saturated to alpha_mps cos(pi/8). m/s; default 0.5; > 0 and finite. Read by
-    ``core.problem.nominal_control``, ``core.qp.CentralQp``, ``core.admm`` (local QPs, ``core.ledger``) and
-    ``core.agent`` (alpha_mps * dt_s bounds how far a robot can move in a step). docs/algorithms.md, "Control
-    bound and slack fallback"."""
+    ``core.problem.nominal_control``, ``core.qp.CentralQp``, ``core.admm`` (local QPs, ``core.ledger``),
+    ``core.agent`` and ``core.agent_rows`` (alpha_mps * dt_s bounds how far a robot can move in a step).
+    docs/algorithms.md, "The control bound and the slack fallback"."""
 
     gain: float = 1.0
     """k of the nominal controller u_nom = sat(-k (x_hat - c)) towards the task target c. 1/s; default 1.0;
@@ -122,8 +122,8 @@ class ControlConfig:
     dt_s: float = 0.033
     """The control period. s; default 0.033; > 0 and finite (and gamma_s * dt_s <= 1); set from the scenario's
     ``world.dt_s`` (``runtime.setup.control_config``). Read by the estimators (``core.estimator.make_estimator``
-    in ``core.agent`` and ``runtime.planner_node``), ``cbox_discrete_margin`` and ``core.agent`` (prediction
-    without a measurement, motion bounds). docs/algorithms.md, "Notation and conventions"."""
+    in ``core.agent`` and ``runtime.planner_node``), ``cbox_discrete_margin``, ``core.agent`` (prediction
+    without a measurement) and ``core.agent_rows`` (motion bounds). docs/algorithms.md, "Notation and conventions"."""
 
     # ---------------------------------------------------------------- row families
     rows: RowFamily = "certified"
@@ -284,7 +284,8 @@ class ControlConfig:
     step_round_budget: int = 0
     """Message rounds a step may use in all (1 beacon + tree + C-ADMM, its final round included); when spent,
     each robot sends its deadline answer. Rounds; default 0 (no budget); 0 or >= 3 (the beacon, a tree round and
-    the final C-ADMM round). Read by ``core.agent`` (``_over_budget``). docs/algorithms.md, "The step budget"."""
+    the final C-ADMM round). Read by ``core.agent_state`` (``StepState.over_budget``).
+    docs/algorithms.md, "The step budget"."""
 
     tree_round_budget: int = 60
     """The most Dec-LCT flooding rounds a step spends on the tree agreement; then the robot enforces the tree it
@@ -310,7 +311,7 @@ class ControlConfig:
 
     silent_horizon_steps: int = 3
     """A robot heard within this many steps but missing from this step's beacon table is a silent neighbour, kept
-    clear of alone. Steps; default 3; >= 1. Read by ``core.agent`` (``_silent_neighbours``).
+    clear of alone. Steps; default 3; >= 1. Read by ``core.agent_rows`` (``static_bodies``).
     docs/algorithms.md, "One robot's step"."""
 
     def __post_init__(self) -> None:

@@ -367,7 +367,7 @@ class AgentHost:
     def _route_radio(self, sample: Sample) -> None:
         """The sim's radio of a step, for the channel. Only steps up to ``_STEP_WINDOW`` ahead of the most
         advanced local robot: a radio of a far-future step would make the channel forget the current ones."""
-        ahead = max((c.s.step for c in self.cores.values() if c.s is not None), default=0) + _STEP_WINDOW
+        ahead = max((k for c in self.cores.values() if (k := c.step) is not None), default=0) + _STEP_WINDOW
         try:
             msg = codec.decode(sample.payload, wire.Radio, step_window=(0, ahead))
         except codec.DecodeError as exc:
@@ -381,8 +381,7 @@ class AgentHost:
 
     def _step_ok(self, key: str, rid: int, step: int) -> bool:
         """May robot ``rid`` take a measurement of ``step`` now (see the module docstring)?"""
-        state = self.cores[rid].s
-        cur = state.step if state is not None else None
+        cur = self.cores[rid].step
         if cur is not None and not cur <= step <= cur + _STEP_WINDOW and not self._rejoin(rid, cur, step):
             self.drops.drop(key, "stale_step", f"step {step}, robot at {cur}")
             return False  # an old or far-future measurement never rewinds or hijacks a robot's step
@@ -437,9 +436,9 @@ class AgentHost:
         for r, c in self.cores.items():
             if r == sender:
                 continue
-            if c.s is None:
+            cur = c.step
+            if cur is None:
                 return True
-            cur = c.s.step
             if cur < step <= cur + _STEP_WINDOW or (step == cur and not c.ignores(kind, sender, step)):
                 return True
         return False
@@ -466,8 +465,8 @@ class AgentHost:
             self.channel.dirty.clear()
             for rid in sorted(look):
                 c = self.cores.get(rid)
-                st = None if c is None else c.s
-                if c is None or st is None or not (st.phase == "beacon" or self.channel.may_close(st.step)):
+                cur = None if c is None else c.step
+                if c is None or cur is None or not (c.phase == "beacon" or self.channel.may_close(cur)):
                     continue
                 a = c.awaiting()
                 if a is None:
@@ -496,7 +495,7 @@ class AgentHost:
         t0, cpu0 = time.perf_counter(), time.thread_time()
         effects = c.handle_many(events, now_ns)  # runs every round the batch completes (AgentCore._advance)
         cpu1 = time.thread_time()
-        step = -1 if c.s is None else c.s.step
+        step = -1 if (cur := c.step) is None else cur
         clock = self._clocks[rid]
         if step != clock.step:
             self._clocks[rid] = clock = _StepClock(step=step, phase=c.phase, since=t0)

@@ -155,7 +155,7 @@ def assert_certified_rows_hold(cmds: Mapping[int, core.SendCommand], cores: Mapp
     conn = rows.kind == problem.CONNECTIVITY
     edge_held = np.array([(int(a), int(b)) in held[int(a)] and (int(a), int(b)) in held[int(b)]
                           for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
-    heard = {r: set(cores[r].s.beacons) for r in cores}  # type: ignore[union-attr]
+    heard = {r: cores[r].heard for r in cores}
     mutual = np.array([int(b) in heard[int(a)] and int(a) in heard[int(b)]
                        for a, b in zip(rows.pi, rows.pj, strict=True)], dtype=bool)
     check = both & np.where(conn, edge_held, mutual)

@@ -139,8 +139,9 @@ def test_agents_hold_bit_identical_connectivity_rows_equal_to_the_central_rows(s
     for i, j in tree:
         held = []
         for me, other in ((i, j), (j, i)):
-            assert cores[me].s is not None and cores[me].s.admm is not None
-            lp = cores[me].s.admm.problem
+            agent = cores[me].admm
+            assert agent is not None
+            lp = agent.problem
             s = lp.rows_of(other)
             conn = lp.row_kind[s] == problem.CONNECTIVITY
             a_first = np.where(lp.own_first[s][:, None], lp.a_own[s], lp.a_other[s])[conn]

@@ -102,8 +102,8 @@ def test_a_cut_off_robot_rejoins_at_the_sims_step_but_a_live_one_is_not_hijacked
             obs = wire.Observation(0, step, np.zeros(2), np.eye(2) * 1e-3, np.ones(2), 8)
             host._route("obs", Sample(keyexpr.obs(NS, 0), codec.encode(obs)))
             await host._flush()
-            state = host.cores[0].s
-            steps.append(-1 if state is None else state.step)
+            step = host.cores[0].step
+            steps.append(-1 if step is None else step)
 
         await give(0)
         await asyncio.sleep(0.5)
