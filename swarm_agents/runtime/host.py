@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import resource
 import time
@@ -372,7 +371,7 @@ class AgentHost:
     def _route_radio(self, sample: Sample) -> None:
         """The sim's radio of a step, for the channel. Only steps up to ``_STEP_WINDOW`` ahead of the most
         advanced local robot: a radio of a far-future step would make the channel forget the current ones."""
-        ahead = max((c.s.step for c in self.cores.values() if c.s is not None), default=0) + _STEP_WINDOW
+        ahead = max((k for c in self.cores.values() if (k := c.step) is not None), default=0) + _STEP_WINDOW
         try:
             msg = codec.decode(sample.payload, wire.Radio, step_window=(0, ahead))
         except codec.DecodeError as exc:
@@ -386,8 +385,7 @@ class AgentHost:
 
     def _step_ok(self, key: str, rid: int, step: int) -> bool:
         """May robot ``rid`` take a measurement of ``step`` now (see the module docstring)?"""
-        state = self.cores[rid].s
-        cur = state.step if state is not None else None
+        cur = self.cores[rid].step
         if cur is not None and not cur <= step <= cur + _STEP_WINDOW and not self._rejoin(rid, cur, step):
             self.drops.drop(key, "stale_step", f"step {step}, robot at {cur}")
             return False  # an old or far-future measurement never rewinds or hijacks a robot's step
@@ -442,9 +440,9 @@ class AgentHost:
         for r, c in self.cores.items():
             if r == sender:
                 continue
-            if c.s is None:
+            cur = c.step
+            if cur is None:
                 return True
-            cur = c.s.step
             if cur < step <= cur + _STEP_WINDOW or (step == cur and not c.ignores(kind, sender, step)):
                 return True
         return False
@@ -471,8 +469,8 @@ class AgentHost:
             self.channel.dirty.clear()
             for rid in sorted(look):
                 c = self.cores.get(rid)
-                st = None if c is None else c.s
-                if c is None or st is None or not (st.phase == "beacon" or self.channel.may_close(st.step)):
+                cur = None if c is None else c.step
+                if c is None or cur is None or not (c.phase == "beacon" or self.channel.may_close(cur)):
                     continue
                 a = c.awaiting()
                 if a is None:
@@ -501,7 +499,7 @@ class AgentHost:
         t0, cpu0 = time.perf_counter(), time.thread_time()
         effects = c.handle_many(events, now_ns)  # runs every round the batch completes (AgentCore._advance)
         cpu1 = time.thread_time()
-        step = -1 if c.s is None else c.s.step
+        step = -1 if (cur := c.step) is None else cur
         clock = self._clocks[rid]
         if step != clock.step:
             self._clocks[rid] = clock = _StepClock(step=step, phase=c.phase, since=t0)
@@ -519,21 +517,21 @@ class AgentHost:
                 return  # killed while its effects were going out
             if isinstance(eff, core.WakeAt):
                 self._deadline[rid] = eff.now_ns
-            elif isinstance(eff, core.CommandOut):
+            elif isinstance(eff, core.SendCommand):
                 self._deadline.pop(rid, None)
                 edges = self.cores[rid].enforced_tree()
                 self.stats.published_by[rid] += 1
-                msg: wire.Message = conv.command_to_wire(rid, self._with_host_diag(rid, eff), edges)
+                msg: wire.Message = conv.command_to_wire(rid, eff, edges, self._host_diag(rid))
                 await self._publish(self._cmd_key(rid), msg)
                 self.stats.steps_done[rid] = eff.step
                 self.stats.published += 1
-            elif isinstance(eff, core.Publish):
-                if isinstance(eff.body, core.BeaconOut):
+            else:  # PublishBeacon | PublishTree | PublishAdmm
+                if isinstance(eff, core.PublishBeacon):
                     msg, key = conv.beacon_to_wire(rid, eff.body), keyexpr.beacon(self.ns, rid)
-                elif eff.kind == "tree":
-                    msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)  # type: ignore[arg-type]
+                elif isinstance(eff, core.PublishTree):
+                    msg, key = conv.tree_to_wire(eff.step, eff.body), keyexpr.tree(self.ns, rid)
                 else:
-                    msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)  # type: ignore[arg-type]
+                    msg, key = conv.admm_to_wire(eff.step, eff.body), keyexpr.admm(self.ns, rid)
                 await self._publish(key, msg)
                 self.stats.published += 1
                 self.stats.published_by[rid] += 1
@@ -544,9 +542,10 @@ class AgentHost:
     async def _publish(self, key: str, msg: wire.Message) -> None:
         await self.transport.publish(key, codec.encode(msg), QoS.PROTOCOL)
 
-    def _with_host_diag(self, rid: int, eff: core.CommandOut) -> core.CommandOut:
+    def _host_diag(self, rid: int) -> dict[str, float]:
+        """What the shell adds to robot ``rid``'s command diagnostics: its timings and counters."""
         clock = self._clocks[rid]
-        diag = {**eff.diag, **clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
+        diag = {**clock.diag(time.perf_counter()), "host_published": float(self.stats.published_by[rid])}
         if rid == self._lead:
             diag["host_bad_dropped"] = float(self.drops.total)
             diag.update({DROP_DIAG_PREFIX + reason: float(n) for reason, n in self.drops.counts().items()})
@@ -556,7 +555,7 @@ class AgentHost:
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
                         host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s)
-        return dataclasses.replace(eff, diag=diag)
+        return diag
 
 
 def _undeclare(tok: object) -> None:
