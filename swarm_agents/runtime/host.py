@@ -34,6 +34,10 @@ They ride in the command's ``diag`` map, so the sim process can account for a sw
 :meth:`AgentHost.kill` stops one local robot as if its process died (the in-memory runtime's ``--kill``): its
 core is never stepped again, whatever was pending for it is discarded and its liveliness token is withdrawn,
 so the other robots get ``PeerLost`` after the grace period.
+
+Why one module past 400 lines: decoding, the cores' turns, encoding and the timing diagnostics share one event-loop
+state per process (the pending batches, the channel, the per-robot counters); the channel and the wire codec are
+their own modules already.
 """
 
 from __future__ import annotations

@@ -35,6 +35,9 @@ Shutdown: on completion the agents exit on the sim's stop message and the router
 error, Ctrl-C or SIGTERM every child's process group gets SIGTERM, then SIGKILL after a grace period, and is
 reaped in a ``finally``. Children also get SIGTERM from the kernel if the launcher itself dies
 (``PR_SET_PDEATHSIG``), so no process outlives a run.
+
+Why one module past 400 lines: it owns the child processes of one run from start to reaping, and the process faults
+act on those same processes; split, the fault scheduler would need the launcher's process table.
 """
 
 from __future__ import annotations

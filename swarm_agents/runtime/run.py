@@ -10,6 +10,10 @@ the one :class:`AgentHost` that holds every robot (:mod:`channel`: one draw per 
 radio, exactly as in each agent process over Zenoh). ``kills``
 ((rid, step) pairs) stop a robot at a step: the sim freezes it (``SimServer.kill_at``) and its host stops its
 core and withdraws its liveliness token when the step before is recorded, so the others get ``PeerLost``.
+
+Why one module past 400 lines: the run's preparation, the in-memory run and the summary it writes are shared by both
+transports (the Zenoh launcher calls prepare and finish), and keeping them together keeps the two paths' summaries
+the same.
 """
 
 from __future__ import annotations
