@@ -546,16 +546,6 @@ class AdmmAgent:
         return LocalQp(self._hessian(len(self._coupled)), A, lo, hi, n_soft=n_soft, backend=self.cfg.local_solver,
                        slack_weight=self.cfg.slack_weight)
 
-    def split_half(self, p: int) -> None:
-        """Before :meth:`start`: hold every row shared with partner ``p`` on the half split from the first
-        iteration, as for a partner silent beyond tau_max, without waiting for it (a partner this robot cannot
-        hear this step: docs/algorithms.md, "Rows on a robot's own control")."""
-        if self._iter != 0:
-            raise AdmmProtocolError("split_half() after start()")
-        if p not in self.problem.partners:
-            raise AdmmProtocolError(f"split_half({p}): not a partner")
-        self._to_half(p)
-
     def _to_half(self, p: int) -> None:
         """Replace every row shared with p by its half-split row (3.5, 6.6.4) and forget p's copy and duals."""
         k = self._slot.get(p)

@@ -389,9 +389,6 @@ class AgentCore:
             if self.cfg.admm_warm_duals:
                 warm = AdmmWarm(values, self.warm.copy_duals, self.warm.own_duals, self.warm.splits)
         agent = AdmmAgent(self.cfg, local, warm, stop_streak=stop, relaxation=self.cfg.admm_relaxation)
-        for j in self._stale(s):  # not heard this step: no packet of theirs to wait for
-            if j in local.partners:
-                agent.split_half(j)
         agent.held = tree_live
         a = AdmmPhase(own, proto, agent, base, enforced, pre_rounds=s.tree_rounds, tree_live=tree_live,
                       half_split=len(one_sided), static_bodies=n_dead, silent=n_silent)

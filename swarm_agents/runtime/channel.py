@@ -16,9 +16,11 @@ host's delivery layer (docs/architecture.md, "The channel"), never in a core:
 - **Round closing** (lockstep simulation, ``close_rounds``). The channel knows what it dropped and what it still
   holds, so it can tell a robot's shell that a round is over: the beacon round of step k once every radio
   neighbour's beacon of step k was delivered or all its copies dropped; a tree or C-ADMM round once every
-  sender the robot still waits for had that round's message dropped, or has left that phase: a robot that
+  sender the robot still waits for had that round's message dropped, has left that phase (a robot that
   sent a C-ADMM packet of the step sends no more tree messages, and one whose final C-ADMM packet (done) was
-  dropped sends no more C-ADMM packets. A fault-free lockstep run therefore never waits on a timer, and one
+  dropped sends no more C-ADMM packets), or has no radio link to the robot at that step (a tree partner it
+  did not hear this step: the radio will carry none of its messages). A fault-free lockstep run therefore
+  never waits on a timer, and one
   with faults waits only for messages still on their way (over Zenoh, where messages on different keys may
   arrive out of order, a round can then close before a late tree message: as if it had been lost).
 
@@ -256,10 +258,11 @@ class Channel:
 
     # ---------------------------------------------------------------------------------- round closing
     def may_close(self, step: int) -> bool:
-        """Can the channel close a tree or C-ADMM round of any local robot at ``step``? Only after a drop in
-        this process at that step, or once a sender left a phase (without either, a robot closes every round
-        itself when everything it waits for arrived)."""
-        return step in self._lossy or bool(self._left.get(step))
+        """Can the channel close a tree or C-ADMM round of any local robot at ``step``? After a drop in this
+        process at that step, once a sender left a phase, or, with the radio, always: a robot may wait for a
+        partner the radio does not link to it (without any of these, a robot closes every round itself when
+        everything it waits for arrived)."""
+        return (self.close_rounds and step in self._radio) or step in self._lossy or bool(self._left.get(step))
 
     def round_over(self, receiver: int, a: Awaiting) -> bool:
         """Will the channel deliver nothing more of round ``a`` to ``receiver`` (lockstep simulation only)?"""
@@ -279,7 +282,10 @@ class Channel:
             return False
         table = self._copies.get(a.step, {})
         left = self._left.get(a.step, set())
+        linked = self.neighbours(receiver, a.step)
         for j in a.missing:
+            if linked is not None and j not in linked:
+                continue  # no radio link this step: nothing of j's can arrive
             rec = table.get((receiver, a.phase, j, a.round))
             if rec is not None and (rec[2] > 0 or rec[3]):
                 return False  # on its way, or delivered: the robot takes it

@@ -3,8 +3,8 @@ rounds the way the runtime's channel does (swarm_agents/runtime/channel.py), wit
 
 A beacon round of robot i closes once every radio neighbour of i has published its beacon (delivered or lost);
 a tree or C-ADMM round once every sender i still waits for had that round's message lost (or, in C-ADMM, its
-final packet to i: it sends nothing more). When nothing is in
-flight and nothing can be closed, the clock jumps to the earliest deadline and those robots get a Tick.
+final packet to i: it sends nothing more), or is not a radio neighbour of i (nothing of its can arrive). When
+nothing is in flight and nothing can be closed, the clock jumps to the earliest deadline and those robots get a Tick.
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
     closed: set[tuple[int, str, int]] = set()
     left: set[tuple[int, int]] = set()  # (receiver, sender): the sender's final C-ADMM packet to it was lost
     now = now_ns
+    linked = {r: set(nbrs[r]) for r in cores}  # the radio: nothing of an unlinked sender can arrive
 
     def apply(rid: int, effects: list[core.Effect]) -> None:
         for eff in effects:
@@ -96,7 +97,7 @@ def run_step(cores: Mapping[int, core.AgentCore], k: int, first: Mapping[int, Se
             if a.phase == "beacon":
                 ready = all(j in beacons_out for j in nbrs[r] if j in cores)
             else:
-                ready = a.missing is not None and all((r, a.phase, j, a.round) in lost
+                ready = a.missing is not None and all((r, a.phase, j, a.round) in lost or j not in linked[r]
                                                       or (a.phase == "admm" and (r, j) in left) for j in a.missing)
             if ready:
                 closers.append((r, a))

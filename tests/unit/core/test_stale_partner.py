@@ -1,11 +1,12 @@
-"""A tree partner that is not heard this step (its beacon did not come: out of range, or lost) is held on the half
-split from the first C-ADMM iteration: the step ends without a round deadline, and the rows hold wherever both
-robots are certified.
+"""A tree partner that is not heard this step (its beacon did not come: out of range, or lost) costs no round
+deadline: the shell closes each round for a sender the radio does not link (the channel knows the radio; the
+lockstep shell here does as the channel does), the partner goes to the half split after tau_max silent
+iterations, and the rows hold wherever both robots are certified.
 
-Before, such a partner stayed coupled in C-ADMM, every round waited for its packets until the round deadline, and
-only after tau_max silent rounds did the robot fall back to the half split: free on the in-memory virtual clock,
-a stall of many round deadlines over Zenoh (and, with the tree inside the C-ADMM rounds, a lockstep run over Zenoh
-that differed from the in-memory one). References: the central rows rebuilt from the same estimates
+Before, the channel closed a round only for a dropped message or a sender that had left the phase, so every
+round waited for such a partner until the round deadline: free on the in-memory virtual clock, a stall of many
+round deadlines over Zenoh (and, with the tree inside the C-ADMM rounds, a lockstep run over Zenoh that differed
+from the in-memory one). References: the central rows rebuilt from the same estimates
 (``assert_certified_rows_hold``) and the lockstep shell's clock (a deadline moves it)."""
 
 from __future__ import annotations

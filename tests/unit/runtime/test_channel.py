@@ -315,8 +315,9 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
     def reached(cp: _Copy) -> list[int]:
         return [q for q in LOCAL_F if q != cp.sender and q in nbrs[a.step][cp.sender]]
 
-    # process-wide: a drop to any local robot, or a C-ADMM copy offered to one (its sender left the tree)
-    may_close = any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
+    # with the step's radio known the channel may always close a round (a partner may have no link); without
+    # it: after a drop to any local robot, or a C-ADMM copy offered to one (its sender left the tree)
+    may_close = a.step in nbrs or any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
         any(cp.kind == "admm" and reached(cp) for cp in before)
 
     def fate(sender: int) -> tuple[int, bool, bool, int]:
@@ -335,6 +336,8 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
     else:
         assert a.missing is not None
         for j in a.missing:
+            if j not in nbrs[a.step][r]:
+                continue  # no radio link at the step: nothing of j's can arrive
             offered, delivered, in_flight, dropped = fate(j)
             left_tree = a.phase == "tree" and any(cp.kind == "admm" and cp.sender == j for cp in mine)
             over = over and not in_flight and not delivered and (left_tree or (offered > 0 and dropped > 0))
@@ -431,13 +434,31 @@ def test_tree_round_by_hand() -> None:
 
 
 
+def test_a_sender_without_a_radio_link_ends_the_round() -> None:
+    """Receiver 0 waits in C-ADMM for 5 (a tree partner it did not hear this step: no link) and for 1 (linked):
+    the round is over as soon as 1's packet was dropped, without anything of 5's; while 1's is still to come it
+    is not over. Without faults (no drop records at all) the channel may close rounds once the radio is in."""
+    log = Log()
+    ch = channel(log, plan=FaultPlan(), close_rounds=True)
+    assert not ch.may_close(0)
+    ch.on_radio(0, range(8), [(0, 1), (2, 5)])
+    assert ch.may_close(0)
+    assert ch.round_over(0, Awaiting(0, "admm", 3, frozenset({5})))
+    assert not ch.round_over(0, Awaiting(0, "admm", 3, frozenset({1, 5})))  # 1 may still send
+    assert not ch.round_over(2, Awaiting(0, "admm", 3, frozenset({5})))  # 2 and 5 are linked
+    ch.offer("admm", 1, 0, 3, "a1r3", frozenset({0}))
+    assert log.got == [(0, "a1r3")]
+    assert not ch.round_over(0, Awaiting(0, "admm", 3, frozenset({1, 5})))  # 1's packet was delivered
+    assert ch.round_over(0, Awaiting(0, "admm", 3, frozenset({5})))
+
+
 def test_a_dropped_final_admm_packet_ends_the_senders_admm_rounds() -> None:
     """5's final C-ADMM packet (done) is dropped for 0: 5 sends no more C-ADMM packets this step, so every later
     round of 0 that waits for 5 is over; a dropped packet that is not final ends its own round only."""
     log = Log()
     plan = FaultPlan(partitions=(FaultPlan.parse_partition("0|5@0-1"),))
     ch = channel(log, plan=plan, close_rounds=True)
-    ch.on_radio(0, range(8), [(0, 5)])
+    ch.on_radio(0, range(8), [(0, 5), (0, 6)])
 
     def packet(done: bool) -> object:
         return SimpleNamespace(packet=SimpleNamespace(done=done))
