@@ -96,7 +96,6 @@ class Channel:
         self._held: dict[int, list[tuple[PeerKind, int, int, int, object, frozenset[int]]]] = defaultdict(list)
         # step -> (receiver, kind, sender, round) -> [copies seen, dropped, in flight, delivered]
         self._copies: dict[int, dict[tuple[int, str, int, int], list[int]]] = defaultdict(dict)
-        self._lossy: set[int] = set()  # steps in which some copy was dropped
         # step -> (receiver, sender, phase): the sender will send the receiver nothing more of that phase this
         # step (a C-ADMM copy was offered: it left the tree protocol; its final C-ADMM packet was dropped)
         self._left: dict[int, set[tuple[int, int, str]]] = defaultdict(set)
@@ -162,7 +161,6 @@ class Channel:
         for table in (self._radio, self._held, self._copies, self._left):
             for k in [k for k in table if k < below]:
                 del table[k]
-        self._lossy = {k for k in self._lossy if k >= below}
 
     # --------------------------------------------------------------------------------------- delivery
     def offer(self, kind: PeerKind, sender: int, step: int, rnd: int, event: object,
@@ -217,7 +215,6 @@ class Channel:
             d = self.decider.decide_identity(f"{kind}\x00{sender}\x00{r}\x00{step}\x00{rnd}\x00{n}", sender, r, step)
             if d.drop:
                 rec[1] += 1
-                self._lossy.add(step)
                 self.dirty.add(r)
                 if final:
                     left.add((r, sender, "admm"))
@@ -258,11 +255,10 @@ class Channel:
 
     # ---------------------------------------------------------------------------------- round closing
     def may_close(self, step: int) -> bool:
-        """Can the channel close a tree or C-ADMM round of any local robot at ``step``? After a drop in this
-        process at that step, once a sender left a phase, or, with the radio, always: a robot may wait for a
-        partner the radio does not link to it (without any of these, a robot closes every round itself when
-        everything it waits for arrived)."""
-        return (self.close_rounds and step in self._radio) or step in self._lossy or bool(self._left.get(step))
+        """Can the channel close a tree or C-ADMM round of any local robot at ``step``? In lockstep simulation,
+        once the step's radio is in: before it, nothing of the step was offered (copies wait for their radio),
+        so nothing was dropped and no sender is known to have left a phase or to lack a link."""
+        return self.close_rounds and step in self._radio
 
     def round_over(self, receiver: int, a: Awaiting) -> bool:
         """Will the channel deliver nothing more of round ``a`` to ``receiver`` (lockstep simulation only)?"""

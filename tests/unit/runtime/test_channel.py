@@ -312,13 +312,8 @@ def _expected(c: _Check, by_step: _Index, nbrs: dict[int, dict[int, frozenset[in
     before = [cp for cp in by_step.get(a.step, []) if cp.seq < c.seq]
     mine = [cp for cp in before if r in nbrs[a.step][cp.sender]]
 
-    def reached(cp: _Copy) -> list[int]:
-        return [q for q in LOCAL_F if q != cp.sender and q in nbrs[a.step][cp.sender]]
-
-    # with the step's radio known the channel may always close a round (a partner may have no link); without
-    # it: after a drop to any local robot, or a C-ADMM copy offered to one (its sender left the tree)
-    may_close = a.step in nbrs or any(not cp.deliveries[q] for cp in before for q in reached(cp)) or \
-        any(cp.kind == "admm" and reached(cp) for cp in before)
+    # once the step's radio is in, the channel may close a round (a drop, a sender that left, one without a link)
+    may_close = a.step in nbrs
 
     def fate(sender: int) -> tuple[int, bool, bool, int]:
         """copies offered to r, any delivered before the check, any still in flight, how many dropped."""
