@@ -370,25 +370,30 @@ def evaluate(runs: Runs) -> list[ClaimRow]:
 CLAIM_COLUMNS = ("key", "paper's claim (§IV)", "metric (summary.json)", "ours", "verdict rule", "verdict")
 
 
+def _ours_head(seeds: int) -> str:
+    return f"ours (mean ± sd over {seeds} seeds)" if seeds > 1 else "ours (1 seed)"
+
+
+def _verdict_cell(r: ClaimRow) -> str:
+    return f"**{r.verdict}**" if r.verdict == HOLDS else r.verdict
+
+
 def claims_table(rows: Sequence[ClaimRow], seeds: int) -> str:
     """Markdown: one line per claim; the "ours" column is named with the seed count."""
-    ours = f"ours (mean ± sd over {seeds} seeds)" if seeds > 1 else "ours (1 seed)"
-    head = [c if c != "ours" else ours for c in CLAIM_COLUMNS]
+    head = [c if c != "ours" else _ours_head(seeds) for c in CLAIM_COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        verdict = f"**{r.verdict}**" if r.verdict == HOLDS else r.verdict
-        lines.append("| " + " | ".join(_md(x) for x in (r.key, r.claim, r.metric, r.ours, r.rule)) + f" | {verdict} |")
+        cells = " | ".join(_md(x) for x in (r.key, r.claim, r.metric, r.ours, r.rule))
+        lines.append(f"| {cells} | {_verdict_cell(r)} |")
     return "\n".join(lines)
 
 
 def compact_table(rows: Sequence[ClaimRow], seeds: int) -> str:
     """Markdown for the project README: claim, ours and verdict only (``claims_table`` has the metric and
     the rule)."""
-    ours = f"ours (mean ± sd over {seeds} seeds)" if seeds > 1 else "ours (1 seed)"
-    lines = [f"| | paper's claim (§IV) | {ours} | verdict |", "|---|---|---|---|"]
+    lines = [f"| | paper's claim (§IV) | {_ours_head(seeds)} | verdict |", "|---|---|---|---|"]
     for r in rows:
-        verdict = f"**{r.verdict}**" if r.verdict == HOLDS else r.verdict
-        lines.append(f"| {_md(r.key)} | {_md(r.claim)} | {_md(r.ours)} | {verdict} |")
+        lines.append(f"| {_md(r.key)} | {_md(r.claim)} | {_md(r.ours)} | {_verdict_cell(r)} |")
     return "\n".join(lines)
 
 
