@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         for k in range(args.steps):
             meas = x + rng.standard_normal((n, 2)) @ chol.T
-            poses = [msgpack.packb({"type": "pose", "v": 4, "rid": i, "step": k, "x_hat": meas[i].tolist(),
+            poses = [msgpack.packb({"type": "pose", "v": 5, "rid": i, "step": k, "x_hat": meas[i].tolist(),
                                     "cov": sensor_cov.tolist()}) for i in range(n)]
             u = np.zeros((n, 2))
             got: set[int] = set()

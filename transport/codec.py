@@ -32,7 +32,7 @@ DEFAULT_MAX_BYTES: Final = 4 * 1024 * 1024
 _MAX_ARRAY_LEN: Final = MAX_EDGES
 _MAX_MAP_LEN: Final = 16_384
 _MAX_STR_LEN: Final = 4096
-_WIRE_VERSION: Final = 4
+_WIRE_VERSION: Final = 5
 
 M = TypeVar("M", bound=Message)
 

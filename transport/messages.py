@@ -1,6 +1,6 @@
 """Wire messages (the wire contract: docs/wire.md, "Messages"), validated at construction.
 
-Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (4). Construction
+Every message is a frozen dataclass with a type tag ``TYPE`` and a version ``VERSION`` (5). Construction
 validates types, shapes, finiteness and ranges and raises ``InvalidMessage(reason)`` ("we did something
 illegal"); ``codec.decode`` turns the same failures into ``DecodeError(reason)`` ("the peer did"), so a
 received message that exists is a valid one.
@@ -124,7 +124,7 @@ class Message:
     """Base of the wire messages: value equality, the wire-field interface."""
 
     TYPE: ClassVar[str]
-    VERSION: ClassVar[int] = 4
+    VERSION: ClassVar[int] = 5
     """The wire version every message carries as ``v`` (what changed in each: docs/wire.md, "Versions")."""
 
     def __eq__(self, other: object) -> bool:
@@ -290,8 +290,8 @@ class NodeRecord:
 @dataclass(frozen=True, eq=False)
 class TreeMsg(Message):
     """agent -> neighbours: Dec-LCT protocol round ``round`` of step k: the records the sender relays, the edges
-    it adopted, whether its view is complete, and the nodes whose records it has (``have``) (docs/algorithms.md,
-    "Dec-LCT tree agreement")."""
+    it adopted, whether its view is complete, and the nodes whose records it took since its previous message of
+    the step (``have``, since wire version 5) (docs/algorithms.md, "Dec-LCT tree agreement")."""
 
     TYPE: ClassVar[str] = "tree"
     rid: int

@@ -4,8 +4,9 @@
 Theory of operation. Every robot starts a control step knowing its own *node record*: its id, its
 subgroup, the neighbours it heard this step (measured distance <= R_c) and the edge weight w_ij of each
 (computed in canonical order, so both endpoints hold bit-identical weights). Robots flood records: in each
-round a robot broadcasts the records that some neighbour still lacks (each message also carries the ids
-the sender already has, so a lost message is repaired by the next round's retransmission). An edge exists
+round a robot broadcasts the records that some neighbour still lacks, and the ids of the records it took since
+its previous message (``have``); a record goes out again until the neighbour is known to hold it, so a lost
+message is repaired by a later round's retransmission. An edge exists
 iff both endpoints list each other. A robot's knowledge is *closed* when every node named in a record it
 holds has its record too: it then holds its whole connected component, which takes eccentricity rounds, at
 most the graph diameter. It then runs :func:`tree.lct` on its *component* (the robots it reaches over edges,
@@ -74,7 +75,9 @@ class TreeProtocol:
     live: frozenset[int]
     previous: tuple[Edge, ...] = ()
     records: dict[int, NodeRecord] = field(default_factory=dict)
-    neighbour_have: dict[int, frozenset[int]] = field(default_factory=dict)
+    neighbour_have: dict[int, set[int]] = field(default_factory=dict)
+    """What each neighbour is known to hold: the union of its ``have`` announcements, the records it sent us and
+    its own id (only ever grows; a lost announcement leaves it short, which re-sends records, never loses one)."""
     neighbour_complete: dict[int, bool] = field(default_factory=dict)
     neighbour_adopted: dict[int, frozenset[Edge]] = field(default_factory=dict)
     round: int = 0
@@ -87,8 +90,39 @@ class TreeProtocol:
     sent_complete: bool = False
     records_sent: int = 0
 
+    _unresolved: set[int] = field(default_factory=set, repr=False)
+    """Nodes named in a held record whose own record is not held yet: the view is closed when it is empty."""
+    _lacks: dict[int, set[int]] = field(default_factory=dict, repr=False)
+    """Per graph neighbour, the held records it is not known to hold (what :meth:`outgoing` sends it)."""
+    _fresh: list[int] = field(default_factory=list, repr=False)
+    """Records taken since our previous message: the next message's ``have``."""
+
     def __post_init__(self) -> None:
-        self.records[self.rid] = self.own
+        # Incremental bookkeeping keeps a round's work proportional to what changed in it (new records, new
+        # announcements), not to the size of the view: at N = 1000 a view holds a thousand records.
+        self._lacks = {nb: set() for nb in self.own.nbrs}
+        self.records.pop(self.rid, None)
+        self._take(self.own)
+
+    def _take(self, rec: NodeRecord) -> None:
+        """Hold ``rec`` (a record not held yet): it is fresh, and every neighbour not known to hold it lacks it."""
+        node = rec.node
+        self.records[node] = rec
+        self._fresh.append(node)
+        self._unresolved.discard(node)
+        self._unresolved.update(n for n in rec.nbrs if n not in self.records)
+        for nb, lacking in self._lacks.items():
+            if node not in self.neighbour_have.get(nb, ()):
+                lacking.add(node)
+
+    def _holds(self, nb: int, nodes: Iterable[int]) -> None:
+        """Neighbour ``nb`` is known to hold ``nodes``."""
+        known = self.neighbour_have.setdefault(nb, set())
+        lacking = self._lacks.get(nb)
+        for n in nodes:
+            known.add(n)
+            if lacking is not None:
+                lacking.discard(n)
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -99,7 +133,7 @@ class TreeProtocol:
         return self.result is not None
 
     def _closed(self) -> bool:
-        return all(n in self.records for rec in self.records.values() for n in rec.nbrs)
+        return not self._unresolved
 
     def _view(self) -> tuple[NodeRecord, ...]:
         """The known records in id order: what the tree and the diameter are functions of."""
@@ -120,13 +154,13 @@ class TreeProtocol:
         """The message of the current round: records some neighbour may lack, what we have, our status."""
         if not self.complete and self._closed():
             self._finish()
-        missing: list[NodeRecord] = []
-        for node in sorted(self.records):
-            if any(node not in self.neighbour_have.get(nb, frozenset()) for nb in self.neighbours
-                   if not self.neighbour_complete.get(nb, False)):
-                missing.append(self.records[node])
-        msg = TreeRound(self.rid, self.round, tuple(missing), tuple(sorted(self.records)), self.complete,
-                        self.adopted)
+        wanted: set[int] = set()
+        for nb, lacking in self._lacks.items():
+            if not self.neighbour_complete.get(nb, False):
+                wanted |= lacking
+        missing = [self.records[node] for node in sorted(wanted)]
+        have, self._fresh = tuple(sorted(self._fresh)), []
+        msg = TreeRound(self.rid, self.round, tuple(missing), have, self.complete, self.adopted)
         self.sent_complete = self.complete
         self.records_sent += len(missing)
         return msg
@@ -143,8 +177,10 @@ class TreeProtocol:
                 continue
             msg = received[sender]
             for rec in msg.records:
-                self.records.setdefault(rec.node, rec)
-            self.neighbour_have[sender] = frozenset(msg.have)
+                if rec.node not in self.records:
+                    self._take(rec)
+            self._holds(sender, (sender, *msg.have))
+            self._holds(sender, (rec.node for rec in msg.records))
             if msg.complete:
                 self.neighbour_complete[sender] = True
                 self.neighbour_adopted[sender] = frozenset(msg.adopted)

@@ -150,6 +150,14 @@ class Channel:
             return None
         return radio.nbrs.get(receiver, frozenset())
 
+    def any_receiver(self, sender: int, step: int, receivers: frozenset[int], wants: Callable[[int], bool]) -> bool:
+        """Would a copy of ``sender``'s message of ``step`` reach one of ``receivers`` that ``wants`` it? Only the
+        robots the step's radio links to the sender are asked once that radio is in (the links stay here);
+        before it, every receiver but the sender."""
+        radio = self._radio.get(step) if self.use_radio else None
+        cands = receivers if radio is None else radio.nbrs.get(sender, frozenset()) & receivers
+        return any(wants(r) for r in cands if r != sender)
+
     def advance(self, step: int) -> None:
         """A trusted step was reached (a radio of the sim's, a measurement a local robot took): keep the records
         of the newest ``_KEEP_STEPS`` steps only, so a long run holds no growing state. Peer messages never move

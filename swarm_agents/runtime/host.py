@@ -440,16 +440,14 @@ class AgentHost:
 
     def _wanted(self, sender: int, step: int, kind: str) -> bool:
         """Could any local robot use a ``step`` ``kind`` message of ``sender``? Not if its step is over for
-        every one of them, or every one at that step has its partners of that phase fixed without the sender."""
-        for r, c in self.cores.items():
-            if r == sender:
-                continue
-            cur = c.step
-            if cur is None:
-                return True
-            if cur < step <= cur + _STEP_WINDOW or (step == cur and not c.ignores(kind, sender, step)):
-                return True
-        return False
+        every one of them, or every one at that step has its partners of that phase fixed without the sender.
+        The channel asks only the local robots it could deliver the message to (once the step's radio is in,
+        those linked to the sender): O(degree) per message, not O(robots here)."""
+        def wants(r: int) -> bool:
+            cur = self.cores[r].step
+            return cur is None or cur < step <= cur + _STEP_WINDOW or (step == cur and not self.cores[r].ignores(
+                kind, sender, step))
+        return self.channel.any_receiver(sender, step, self._local, wants)
 
     async def _flush(self) -> None:
         """Hand each robot everything that arrived for it, as one batch (in arrival order); then close the

@@ -31,7 +31,7 @@ TARGET = np.array([1.0, 0.5])
 
 
 def _pose(rid: int, step: int, x: list[float], cov: list[list[float]]) -> bytes:
-    return msgpack.packb({"type": "pose", "v": 4, "rid": rid, "step": step, "x_hat": x, "cov": cov})
+    return msgpack.packb({"type": "pose", "v": 5, "rid": rid, "step": step, "x_hat": x, "cov": cov})
 
 
 def _run(second: bytes) -> tuple[list[wire.Command], AgentHost]:

@@ -318,11 +318,11 @@ def test_every_decoder_path_with_context_only_ever_raises_decode_error(msg: Mess
 
 def _obs_wire() -> dict[str, Any]:
     msg = Observation(3, 10, [1.0, 2.0], [[1.0, 0.5], [0.5, 2.0]], [5.0, 5.0], 4)
-    return {"type": "obs", "v": 4, **msg.to_wire()}
+    return {"type": "obs", "v": 5, **msg.to_wire()}
 
 
 def _radio_wire() -> dict[str, Any]:
-    return {"type": "radio", "v": 4, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
+    return {"type": "radio", "v": 5, **Radio(10, [0, 1, 2, 3], [(0, 1), (1, 2)]).to_wire()}
 
 
 def _set(field: str, value: object) -> Callable[[dict[str, Any]], None]:
@@ -370,8 +370,9 @@ def _delete(field: str) -> Callable[[dict[str, Any]], None]:
         (_set("v", 1), "bad_version"),
         (_set("v", 2), "bad_version"),
         (_set("v", 3), "bad_version"),
-        (_set("v", 5), "bad_version"),
-        (_set("v", "4"), "bad_version"),
+        (_set("v", 4), "bad_version"),
+        (_set("v", 6), "bad_version"),
+        (_set("v", "5"), "bad_version"),
         (_set("v", True), "bad_version"),
         (_delete("v"), "bad_version"),
         (_set("type", "teleport"), "unknown_type"),
