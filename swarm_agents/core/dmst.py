@@ -102,27 +102,28 @@ class TreeProtocol:
         # announcements), not to the size of the view: at N = 1000 a view holds a thousand records.
         self._lacks = {nb: set() for nb in self.own.nbrs}
         self.records.pop(self.rid, None)
-        self._take(self.own)
+        self._take([self.own])
 
-    def _take(self, rec: NodeRecord) -> None:
-        """Hold ``rec`` (a record not held yet): it is fresh, and every neighbour not known to hold it lacks it."""
-        node = rec.node
-        self.records[node] = rec
-        self._fresh.append(node)
-        self._unresolved.discard(node)
-        self._unresolved.update(n for n in rec.nbrs if n not in self.records)
+    def _take(self, recs: Sequence[NodeRecord]) -> None:
+        """Hold ``recs`` (records not held yet, distinct nodes): they are fresh, and every neighbour not known to
+        hold one lacks it. Set operations over the batch: a round's records are taken in C, not one by one."""
+        if not recs:
+            return
+        ids = {rec.node for rec in recs}
+        self.records.update((rec.node, rec) for rec in recs)
+        self._fresh.extend(ids)
+        named = set().union(*(rec.nbrs for rec in recs))
+        self._unresolved -= ids
+        self._unresolved |= named.difference(self.records)
         for nb, lacking in self._lacks.items():
-            if node not in self.neighbour_have.get(nb, ()):
-                lacking.add(node)
+            lacking |= ids.difference(self.neighbour_have.get(nb, ()))
 
-    def _holds(self, nb: int, nodes: Iterable[int]) -> None:
+    def _holds(self, nb: int, nodes: set[int]) -> None:
         """Neighbour ``nb`` is known to hold ``nodes``."""
-        known = self.neighbour_have.setdefault(nb, set())
+        self.neighbour_have.setdefault(nb, set()).update(nodes)
         lacking = self._lacks.get(nb)
-        for n in nodes:
-            known.add(n)
-            if lacking is not None:
-                lacking.discard(n)
+        if lacking is not None:
+            lacking -= nodes
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -172,15 +173,16 @@ class TreeProtocol:
         not an edge, and its records would let another component's nodes into this robot's view, which then
         never closes (the flooding forwards records along graph edges only)."""
         nbrs = self.own.nbrs
-        for sender in sorted(received):
-            if sender not in nbrs:
-                continue
+        senders = [sender for sender in sorted(received) if sender in nbrs]
+        new: dict[int, NodeRecord] = {}
+        for sender in senders:  # the first copy of a record in id order of the senders is the one held
+            for rec in received[sender].records:
+                if rec.node not in self.records and rec.node not in new:
+                    new[rec.node] = rec
+        self._take(list(new.values()))
+        for sender in senders:
             msg = received[sender]
-            for rec in msg.records:
-                if rec.node not in self.records:
-                    self._take(rec)
-            self._holds(sender, (sender, *msg.have))
-            self._holds(sender, (rec.node for rec in msg.records))
+            self._holds(sender, {sender, *msg.have, *(rec.node for rec in msg.records)})
             if msg.complete:
                 self.neighbour_complete[sender] = True
                 self.neighbour_adopted[sender] = frozenset(msg.adopted)
