@@ -4,7 +4,7 @@ It is deliberately *not* the sim server: plain ``zenoh`` and ``msgpack``, no rad
 telemetry. It owns the true positions of N point robots, and every step it
 
 1. publishes each robot's noisy pose (truth + Gaussian noise with the scenario's sensor covariance) on that
-   robot's pose key only, as a ``pose`` message ``{type: "pose", v: 4, rid, step, x_hat: [x, y], cov}``;
+   robot's pose key only, as a ``pose`` message ``{type: "pose", v: 5, rid, step, x_hat: [x, y], cov}``;
 2. waits for each robot's command ``{rid, step, u: [ux, uy], ...}`` on its command key (re-sending the poses
    of robots that have not answered every ``--resend-s``, as a localization stream would), up to
    ``--step-deadline-s``; a missing command is counted and that robot stands still;
