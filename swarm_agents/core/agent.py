@@ -53,7 +53,7 @@ is left is the machine itself, in the order a step runs.
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -323,9 +323,11 @@ class AgentCore:
             for snd, m in self._tree_buf.pop(rr).items():
                 got.setdefault(snd, m)
         self._tree_buf.pop(r, None)
+        for j in needed:
+            t.silent[j] = 0 if j in got else t.silent.get(j, 0) + 1
         proto.on_round(got)
         s.tree_rounds += 1
-        if self._tree_over(s, proto):
+        if self._tree_over(s, proto, silent=t.silent):
             return self._start_admm(s, t)
         if self.cfg.tree_overlap:  # the rest of the agreement rides in the C-ADMM packets
             return self._start_admm(s, t, tree_live=True)
@@ -337,12 +339,14 @@ class AgentCore:
         unread = {snd for buf in self._tree_buf.values() for snd in buf}
         return ({snd for buf in self._admm_buf.values() for snd in buf} - unread) | self.lost
 
-    def _tree_over(self, s: StepState, proto: TreeProtocol, a: AdmmPhase | None = None) -> bool:
+    def _tree_over(self, s: StepState, proto: TreeProtocol, a: AdmmPhase | None = None,
+                   silent: Mapping[int, int] | None = None) -> bool:
         """Done, out of budget, or (after a round deadline fired or the shell closed a tree or C-ADMM round: a
         message was lost) complete and said so, with every neighbour
-        still counted as incomplete gone from the protocol (``_left_tree``): its final tree message was lost
-        and it sends no other, so the rest of the budget would be spent waiting a deadline per round. ``a``:
-        the C-ADMM phase the agreement runs inside (overlapped tree)."""
+        still counted as incomplete gone from the protocol (``_left_tree``, or silent for more than
+        ``admm_tau_max`` rounds in a row): its final tree message was lost and it sends no other, so the rest of
+        the budget would be spent waiting a deadline per round. ``a``: the C-ADMM phase the agreement runs inside
+        (overlapped tree). ``silent``: per neighbour, the rounds in a row without its message."""
         if proto.done or s.tree_rounds >= self.cfg.tree_round_budget:
             return True
         if a is not None and a.tree_live:  # tree messages ride in C-ADMM packets: one without, its sender is through
@@ -357,7 +361,10 @@ class AgentCore:
         # tree message, which keeps a lockstep run the same function of the seed over Zenoh and in memory
         if s.timeouts + s.lossy_closes == 0 or not (proto.complete and proto.sent_complete):
             return False
-        gone = self._left_tree()
+        # A neighbour still in the agreement sends every round, so one silent for more than tau_max rounds has
+        # left it (its final message was lost): its C-ADMM packets, the other sign, may never come, since it
+        # waits in C-ADMM for this robot's (docs/algorithms.md, "Dec-LCT tree agreement").
+        gone = self._left_tree() | {j for j, n in (silent or {}).items() if n > self.cfg.admm_tau_max}
         return all(j in gone for j in proto.waiting_for())
 
     def _enforced_edges(self, s: StepState, proto: TreeProtocol) -> tuple[Edge, ...]:

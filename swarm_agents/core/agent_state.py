@@ -84,6 +84,8 @@ class TreePhase:
     name: ClassVar[Phase] = "tree"
     own: Own
     proto: TreeProtocol
+    silent: dict[int, int] = field(default_factory=dict)
+    """Per neighbour still waited for: the tree rounds in a row that ended without a message of it."""
 
 
 @dataclass(eq=False)

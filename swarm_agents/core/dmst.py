@@ -6,7 +6,9 @@ subgroup, the neighbours it heard this step (measured distance <= R_c) and the e
 (computed in canonical order, so both endpoints hold bit-identical weights). Robots flood records: in each
 round a robot broadcasts the records that some neighbour still lacks, and the ids of the records it took since
 its previous message (``have``); a record goes out again until the neighbour is known to hold it, so a lost
-message is repaired by a later round's retransmission. An edge exists
+message is repaired by a later round's retransmission. A neighbour's answer to our message of round r is its
+message of round r + 1, so a record sent to it in round r is not sent again in round r + 1: without loss every
+robot sends each record once. An edge exists
 iff both endpoints list each other. A robot's knowledge is *closed* when every node named in a record it
 holds has its record too: it then holds its whole connected component, which takes eccentricity rounds, at
 most the graph diameter. It then runs :func:`tree.lct` on its *component* (the robots it reaches over edges,
@@ -96,6 +98,9 @@ class TreeProtocol:
     """Per graph neighbour, the held records it is not known to hold (what :meth:`outgoing` sends it)."""
     _fresh: list[int] = field(default_factory=list, repr=False)
     """Records taken since our previous message: the next message's ``have``."""
+    _in_flight: dict[int, set[int]] = field(default_factory=dict, repr=False)
+    """Per neighbour, the records our message of the previous round sent it: its answer to that message is this
+    round's, so they are not sent again until that answer has come (or failed to come) without them."""
 
     def __post_init__(self) -> None:
         # Incremental bookkeeping keeps a round's work proportional to what changed in it (new records, new
@@ -155,10 +160,11 @@ class TreeProtocol:
         """The message of the current round: records some neighbour may lack, what we have, our status."""
         if not self.complete and self._closed():
             self._finish()
+        open_nbs = [nb for nb in self._lacks if not self.neighbour_complete.get(nb, False)]
         wanted: set[int] = set()
-        for nb, lacking in self._lacks.items():
-            if not self.neighbour_complete.get(nb, False):
-                wanted |= lacking
+        for nb in open_nbs:
+            wanted |= self._lacks[nb].difference(self._in_flight.get(nb, ()))
+        self._in_flight = {nb: self._lacks[nb] & wanted for nb in open_nbs}
         missing = [self.records[node] for node in sorted(wanted)]
         have, self._fresh = tuple(sorted(self._fresh)), []
         msg = TreeRound(self.rid, self.round, tuple(missing), have, self.complete, self.adopted)
@@ -191,7 +197,11 @@ class TreeProtocol:
             self._finish()
 
     def waiting_for(self) -> tuple[int, ...]:
-        """Neighbours whose message of this round is still needed (those that have not completed)."""
+        """Neighbours whose message of this round is still needed: those that have not completed, and, while this
+        robot's own view is not closed, every neighbour (the records it lacks come from them; a complete
+        neighbour is not done, so it sends, while this robot is incomplete)."""
+        if not self.complete:
+            return self.neighbours
         return tuple(nb for nb in self.neighbours if not self.neighbour_complete.get(nb, False))
 
     @property

@@ -391,3 +391,47 @@ def test_blocked_edges_carry_records_but_never_enter_the_tree(n: int, seed: int,
         if p.component_ok:
             central, _, _ = component_trees(list(range(n)), eligible, groups, None)
             assert set(p.adopted) <= set(central)
+
+
+@pytest.mark.parametrize("n,seed", [(12, 0), (33, 1), (48, 2)])
+def test_without_loss_every_robot_sends_each_record_once(n: int, seed: int) -> None:
+    """A neighbour's answer to our round-r message is its round r + 1 one, so a record sent in round r is not sent
+    again in round r + 1: without loss no robot sends a record twice, and every robot still holds the central
+    tree (the whole-id ``have`` protocol of wire version 4 sent each record ~1.8 times per robot)."""
+    recs, w, groups = geometric(n, seed)
+    connected = nx.is_connected(graph(w, n))
+    protos = {r.node: TreeProtocol(r.node, r, frozenset(range(n))) for r in recs}
+    sent: dict[int, list[int]] = {rid: [] for rid in protos}
+    for _ in range(200):
+        if all(p.done for p in protos.values()):
+            break
+        out = {rid: p.outgoing() for rid, p in protos.items() if not p.done}
+        for rid, m in out.items():
+            sent[rid].extend(rec.node for rec in m.records)
+        for p in protos.values():
+            if not p.done:
+                p.on_round({nb: out[nb] for nb in p.neighbours if nb in out})
+    assert all(p.done for p in protos.values())
+    for rid, nodes in sent.items():
+        assert len(nodes) == len(set(nodes)), (rid, sorted(nodes))
+    ref = lct(range(n), w, groups)
+    if connected and ref.status == "ok":
+        assert {p.full_tree() for p in protos.values()} == {ref.edges}
+
+
+def test_an_incomplete_robot_waits_for_its_complete_neighbours() -> None:
+    """Robot 2 of the path 0 - 1 - 2 - 3 lost the round in which 1 and 3 relayed what it lacked. Its neighbours
+    are complete, but it is not: it must wait for their next messages (which carry the records), not run through
+    its rounds on nothing."""
+    path = [NodeRecord(0, 0, (1,), (0.1,)), NodeRecord(1, 0, (0, 2), (0.1, 0.2)),
+            NodeRecord(2, 1, (1, 3), (0.2, 0.3)), NodeRecord(3, 1, (2,), (0.3,))]
+    p = TreeProtocol(2, path[2], frozenset(range(4)))
+    done_1 = TreeRound(1, 0, (path[1],), (1,), True, ())
+    done_3 = TreeRound(3, 0, (path[3],), (3,), True, ())
+    p.outgoing()
+    p.on_round({1: done_1, 3: done_3})
+    assert not p.complete and p.neighbour_complete == {1: True, 3: True}
+    assert p.waiting_for() == (1, 3)
+    p.outgoing()
+    p.on_round({1: TreeRound(1, 1, (path[0],), (0,), True, ()), 3: TreeRound(3, 1, (), (), True, ())})
+    assert p.complete and p.waiting_for() == ()
