@@ -22,6 +22,7 @@ import asyncio
 import dataclasses
 import datetime as _dt
 import json
+import os
 import sys
 import time
 from collections.abc import Coroutine, Mapping, Sequence
@@ -336,7 +337,10 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                    })
     final = records[-1].truth_after if records else np.zeros((len(p.groups), 2))
     summary = summarize([r.metrics for r in records], [r.extras for r in records], meta, final)
-    (p.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    # atomically, as every run-directory file: a kill while writing leaves the old file or the new, never half
+    tmp = p.out / "summary.json.tmp"
+    tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    os.replace(tmp, p.out / "summary.json")
     if p.opts.figures and records:
         render_figures(p, records)
     return summary
