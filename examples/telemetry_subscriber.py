@@ -19,7 +19,7 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-WIRE_VERSION = 4
+WIRE_VERSION = 5  # the version this example was written for; a run's own is in run.json ("wire_version")
 METRICS = ("lambda2", "lambda2_min_subgroup", "safety_margin", "task_distance", "collisions")
 
 
@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(0.1)
     info = json.loads(path.read_text())
     ns, endpoints = info["namespace"], info.get("endpoints") or []
+    version = int(info.get("wire_version", WIRE_VERSION))
     if not endpoints:
         sys.exit(f"run.json: no endpoints (a {info.get('transport')} run is on no network)")
     conf = zenoh.Config()
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             try:
                 msg = msgpack.unpackb(payload, raw=False)
-                if msg["v"] != WIRE_VERSION or msg["type"] != {"ctl/stop": "ctl"}.get(what, "telemetry_step"):
+                if msg["v"] != version or msg["type"] != {"ctl/stop": "ctl"}.get(what, "telemetry_step"):
                     raise ValueError("another version or message type")
                 if what == "ctl/stop" and msg["kind"] == "stop":
                     # the stop can overtake the last telemetry (a lower priority): wait a second for the steps it names
