@@ -124,10 +124,17 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
-def _write_json(path: Path, data: Mapping[str, object]) -> None:
+def replace_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file beside it, then ``os.replace``): a kill while
+    writing leaves the old file or the new one, never half of one. Every run-directory JSON file goes through
+    here."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def _write_json(path: Path, data: Mapping[str, object]) -> None:
+    replace_text(path, json.dumps(_json_safe(data), indent=2, allow_nan=False) + "\n")
 
 
 class RunDirWriter:

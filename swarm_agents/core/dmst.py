@@ -106,7 +106,6 @@ class TreeProtocol:
         # Incremental bookkeeping keeps a round's work proportional to what changed in it (new records, new
         # announcements), not to the size of the view: at N = 1000 a view holds a thousand records.
         self._lacks = {nb: set() for nb in self.own.nbrs}
-        self.records.pop(self.rid, None)
         self._take([self.own])
 
     def _take(self, recs: Sequence[NodeRecord]) -> None:

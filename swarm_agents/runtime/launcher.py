@@ -57,6 +57,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Literal
 
+from sim_server.rundir import replace_text
 from transport.fault import FaultPlan
 from transport.keyexpr import fresh_namespace, validate_namespace
 from transport.zenoh_transport import ZenohSettings
@@ -503,19 +504,13 @@ def run_zenoh(opts: RunOptions, launch: LaunchOptions | None = None) -> dict[str
     if faults is not None:
         summary["process_faults"] = faults.record()
         summary["kills"] = [list(k) for k in kills]
-        _write_json(p.out / "summary.json", summary)
+        replace_text(p.out / "summary.json", json.dumps(summary, indent=2) + "\n")
         if opts.progress:
             died = ", ".join(f"robot {e['robot']} {e['event']} at step {e['step']}"
                              for e in summary.get("robot_events", [])) or "none"
             print(f"swarm run: process faults done; missing commands {summary.get('missing_commands')}; "
                   f"robot events: {died}", file=sys.stderr, flush=True)
     return summary
-
-
-def _write_json(path: Path, obj: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    tmp.replace(path)
 
 
 def _each(flag: str, values: Sequence[str]) -> list[str]:

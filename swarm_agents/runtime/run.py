@@ -22,7 +22,6 @@ import asyncio
 import dataclasses
 import datetime as _dt
 import json
-import os
 import sys
 import time
 from collections.abc import Coroutine, Mapping, Sequence
@@ -33,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from sim_server.recording import McapRecorder, scenario_meta
-from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, summarize
+from sim_server.rundir import DISCONNECTED_TOL, RunDirWriter, RunMeta, replace_text, summarize
 from sim_server.scenario import Scenario, check_initial_connectivity, group_of, load_scenario
 from sim_server.server import SimServer, SimSettings, StepRecord
 from swarm_agents.core.agent import AgentCore, AgentTiming
@@ -137,9 +136,8 @@ def load(opts: RunOptions) -> Prepared:
     if opts.sigma is not None:
         overrides.update(sigma_s=opts.sigma, sigma_o=opts.sigma, sigma_c=opts.sigma)
     cfg = control_config(scenario, overrides)
-    MethodSpec.for_method(opts.method, cfg)  # a method the config cannot serve (dec-lct + graph = measured)
     opts = dataclasses.replace(opts, method=method_label(opts.method, cfg))
-    spec = MethodSpec.for_method(opts.method, cfg)
+    spec = MethodSpec.for_method(opts.method, cfg)  # refuses a method the config cannot serve (dec-lct + measured)
     faults = opts.faults
     for part in faults.partitions:
         outside = sorted(r for g in part.groups for r in g if r >= scenario.n_robots)
@@ -337,10 +335,7 @@ def finish(p: Prepared, records: list[StepRecord], stats: dict[str, Any], transp
                    })
     final = records[-1].truth_after if records else np.zeros((len(p.groups), 2))
     summary = summarize([r.metrics for r in records], [r.extras for r in records], meta, final)
-    # atomically, as every run-directory file: a kill while writing leaves the old file or the new, never half
-    tmp = p.out / "summary.json.tmp"
-    tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
-    os.replace(tmp, p.out / "summary.json")
+    replace_text(p.out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n")
     if p.opts.figures and records:
         render_figures(p, records)
     return summary
