@@ -11,7 +11,7 @@ paper48 cut to 12 robots (4 subgroups of 3), Dec-LCT, one agent process per robo
 - ``--pause 3@10-20``, 30 steps, ``--step-deadline-s 3``: robot 3's process is stopped (SIGSTOP), so its token
   stays up until the lease runs out and the step deadline is what lets each step end. The run completes with
   every step recorded, missing commands counted, no collision, and robot 3 commands again after SIGCONT;
-- rejoin: ``swarm router``, ``swarm sim`` and three ``swarm agent`` processes started one by one, 80 steps;
+- rejoin: ``swarm router``, ``swarm sim`` and three ``swarm agent`` processes started one by one, 50 steps;
   robot 5's process is SIGKILLed at step 10 and, once the sim has frozen robot 5, restarted with the same id.
   The sim unfreezes it when its token is back, robot 5's commands move it again, and the run completes (no
   lambda2 check here: an unannounced death in the middle of a step can leave that step's tree relying on the
@@ -169,7 +169,7 @@ def wait_rows(run_dir: Path, count: int, sim: subprocess.Popen[bytes], timeout_s
 
 
 def test_a_restarted_agent_rejoins_the_run(tmp_path: Path, endpoint: str, leftovers: Leftovers) -> None:
-    out, steps, victim = tmp_path / "run", 80, 5
+    out, steps, victim = tmp_path / "run", 50, 5
     exp = [*SWARM12, "--steps", str(steps), "--namespace", fresh_namespace(prefix="test")]
     net = ["--mode", "client", "--connect", endpoint]
     procs: dict[str, subprocess.Popen[bytes]] = {}

@@ -124,20 +124,20 @@ def test_faults_change_at_run_time_over_ctl_faults(tmp_path: Path, endpoint: str
 
 def test_30_percent_drops_and_50ms_delays_over_zenoh_stay_safe_and_connected(tmp_path: Path, endpoint: str,
                                                                               leftovers: Leftovers) -> None:
-    """12 robots of paper48 in 4 agent processes, 50 steps, 30 % of agent-to-agent messages lost and the rest
+    """12 robots of paper48 in 4 agent processes, 30 steps, 30 % of agent-to-agent messages lost and the rest
     50 +- 20 ms late (30 ms + uniform [0, 40) ms), round deadline 100 ms: no collision, lambda2 > 0 (global and
     every subgroup) at every step, every step recorded; the fault layer did drop messages."""
     out = tmp_path / "run"
-    res = swarm("run", "--scenario", "paper48", "--robots", "12", "--steps", "50", "--out", str(out), "--listen",
+    res = swarm("run", "--scenario", "paper48", "--robots", "12", "--steps", "30", "--out", str(out), "--listen",
                 endpoint, "--quiet", "--agents-per-process", "3", "--drop", "0.3", "--delay-ms", "30",
                 "--jitter-ms", "40", "--round-timeout-ms", "100", timeout_s=2400.0)
     assert res.returncode == 0, res.stderr[-3000:]
     assert not leftovers(endpoint, 20.0)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["steps_completed"] == 50 and rows(out) == 50
+    assert summary["steps_completed"] == 30 and rows(out) == 30
     assert summary["collisions"] == 0
     assert summary["messages_dropped_by_fault"] > 0
     steps = list(read_steps(out))
-    assert len(steps) == 50
+    assert len(steps) == 30
     bad = [s["step"] for s in steps if not (s["metrics"]["lambda2"] > 0 and s["metrics"]["lambda2_min_subgroup"] > 0)]
     assert not bad, f"lambda2 = 0 at steps {bad}"

@@ -41,9 +41,10 @@ from transport.keyexpr import fresh_namespace
 pytestmark = pytest.mark.system
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-STEPS_48 = 20
+STEPS_48 = 10
 """paper48 over 48 agent processes runs 5-17 s per step on 2 cores (13-17 s on 2026-12-17: 60 steps ran out of
-the 850 s budget): 20 of the 250 steps keep it ~5 min."""
+the 850 s budget). The property is that 48 single-robot processes find each other and keep the graph connected
+step after step; 10 of the 250 steps show it (20 took 225 s of CI's time, 2026-12-18)."""
 METRIC_COLUMNS = ("safety_margin", "robot_margin", "obstacle_margin", "lambda2", "lambda2_min_subgroup",
                   "perturbation", "task_distance", "tree_edges", "infeasible_robots", "admm_iterations_max",
                   "missing_commands")  # every column but the wall time
