@@ -11,6 +11,7 @@ kept hard. Kept out: which rows exist (:mod:`problem`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -29,6 +30,14 @@ QpStatus = Literal["optimal", "slack", "failed"]
 _SETTINGS: dict[str, Any] = dict(verbose=False, eps_abs=1e-7, eps_rel=1e-7, eps_prim_inf=1e-5,
                                  eps_dual_inf=1e-5, polishing=True, max_iter=10000, warm_starting=True,
                                  check_termination=10)
+
+# Solve loose, certify exactly: OSQP first stops at _LOOSE_EPS; its polished answer (the KKT system of the
+# guessed active set) is taken only if it passes an exact KKT check (_KKT_TOL), else OSQP goes on from there to
+# the tight tolerances above. Polishing is exact when the guess is right (residuals ~1e-16); a wrong guess
+# leaves residuals of 1e-9 to 1e-3 even where OSQP reports the polish a success (measured, docs/benchmarks.md,
+# "Scale (`swarm bench scale`)").
+_LOOSE_EPS = 1e-3
+_KKT_TOL = 1e-9
 
 # The slack QP is badly conditioned (penalty 1e4 against unit cost): a stiffer rho converges ~2x faster.
 _SLACK_SETTINGS: dict[str, Any] = {**_SETTINGS, "eps_abs": 1e-6, "eps_rel": 1e-6, "rho": 10.0,
@@ -93,6 +102,21 @@ def _assemble(rows: RowSet, n: int, alpha: float, with_slack: bool,
     return A, lo, hi, nb
 
 
+def kkt_residual(x: F, y: F, diag: F, q: F, A: sp.csc_matrix, lo: F, hi: F) -> float:
+    """The largest violation of the KKT conditions of min x'diag(d)x/2 + q'x s.t. lo <= Ax <= hi at primal x and
+    OSQP's dual y (y > 0: the upper bound is active, y < 0: the lower): primal feasibility, stationarity
+    d x + q + A'y = 0, and complementarity with the right sign (a multiplier on an infinite bound is inf)."""
+    ax = A @ x
+    prim = max(float(np.max(lo - ax, initial=0.0)), float(np.max(ax - hi, initial=0.0)))
+    stat = float(np.max(np.abs(diag * x + q + A.T @ y), initial=0.0))
+    up, dn = y > 0.0, y < 0.0
+    with np.errstate(invalid="ignore"):
+        comp = max(float(np.max(y[up] * (hi[up] - ax[up]), initial=0.0)),
+                   float(np.max(-y[dn] * (ax[dn] - lo[dn]), initial=0.0)))
+    out = max(prim, stat, comp)
+    return out if math.isfinite(out) else math.inf
+
+
 class CentralQp:
     """OSQP for the swarm-wide QP, re-used across steps while the row structure repeats."""
 
@@ -102,6 +126,8 @@ class CentralQp:
         self._solver: osqp.OSQP | None = None
         self._structure: tuple[int, bytes] | None = None
         self.setups = 0
+        self.certified_loose = 0  # solves answered by the loose, KKT-certified polish
+        self.tightened = 0        # solves that went on to the tight tolerances
 
     def _solve(self, rows: RowSet, u_nom: F, with_slack: bool) -> tuple[Any, int]:
         n = u_nom.shape[0]
@@ -120,13 +146,23 @@ class CentralQp:
             self.setups += 1
             return solver.solve(raise_error=False), nb
         key = (n, A.indices.tobytes() + A.indptr.tobytes())
+        loose = {**_SETTINGS, "eps_abs": _LOOSE_EPS, "eps_rel": _LOOSE_EPS}
         if self._solver is None or key != self._structure:
             self._solver = osqp.OSQP()
-            self._solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_SETTINGS)
+            self._solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **loose)
             self._structure = key
             self.setups += 1
         else:
             self._solver.update(q=q, l=lo, u=hi, Ax=A.data)
+            self._solver.update_settings(eps_abs=_LOOSE_EPS, eps_rel=_LOOSE_EPS)
+        res = self._solver.solve(raise_error=False)
+        if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and res.info.status_polish == 1 \
+                and kkt_residual(res.x, res.y, diag, q, A, lo, hi) <= _KKT_TOL:
+            self.certified_loose += 1
+            return res, nb
+        # not certified: go on (warm, from the loose iterate) to the tight tolerances
+        self._solver.update_settings(eps_abs=_SETTINGS["eps_abs"], eps_rel=_SETTINGS["eps_rel"])
+        self.tightened += 1
         return self._solver.solve(raise_error=False), nb
 
     def solve(self, rows: RowSet, u_nom: F) -> QpResult:

@@ -1,5 +1,6 @@
 """CentralQp (docs/algorithms.md, "The per-step problem", "The control bound and the slack fallback") against an
-exact dense active-set solve (daqp) and a KKT check of our own."""
+exact dense active-set solve (daqp) and a KKT check of our own; the loose solve is taken only with its exact KKT
+certificate (``kkt_residual``), itself checked on near misses."""
 
 from __future__ import annotations
 
@@ -7,13 +8,16 @@ import math
 import warnings
 
 import numpy as np
+import osqp
 import pytest
+import scipy.sparse as sp
 from scipy.optimize import nnls
 
 from swarm_agents.core import problem
+from swarm_agents.core import qp as qp_module
 from swarm_agents.core.config import ControlConfig, MethodSpec
 from swarm_agents.core.problem import CONNECTIVITY, SAFETY, RowSet
-from swarm_agents.core.qp import CentralQp
+from swarm_agents.core.qp import CentralQp, kkt_residual
 from swarm_agents.core.tree import lct
 
 from . import _reference as ref
@@ -245,3 +249,56 @@ def test_repeated_structure_reuses_the_setup_and_matches_a_fresh_solver(n: int, 
     u_ref, _ = ref.dense_qp(u_nom2, G, g, ALPHA)
     np.testing.assert_allclose(second.u, u_ref, atol=1e-5, rtol=0)
     assert not np.allclose(first.u, second.u, atol=1e-4)  # the update really changed the problem
+
+
+# ---------------------------------------------------------------- solve loose, certify exactly
+
+
+@pytest.mark.parametrize(("n", "seed"), [(12, 2), (48, 5), (48, 6)], ids=["N12-seed2", "N48-seed5", "N48-seed6"])
+def test_a_loose_answer_is_taken_only_when_its_kkt_certificate_holds(n: int, seed: int,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """Either path (the loose polished answer, certified; or the tight solve it goes on to) equals the exact
+    dense active-set answer; the certified one to 1e-9, since polishing solves the active set's KKT system."""
+    rows, u_nom, cfg = rows_for(n, seed)
+    G, g = dense_rows(rows, n)
+    u_ref, flag = ref.dense_qp(u_nom, G, g, ALPHA)
+    assert flag == 1
+    qp = CentralQp(ALPHA, cfg.slack_weight)
+    res = qp.solve(rows, u_nom)
+    assert res.status == "optimal" and qp.certified_loose + qp.tightened == 1
+    tol = 1e-9 if qp.certified_loose else 1e-5
+    np.testing.assert_allclose(res.u, u_ref, atol=tol, rtol=0)
+    monkeypatch.setattr(qp_module, "_KKT_TOL", -1.0)  # nothing is certified: every solve goes on to tight
+    tight_qp = CentralQp(ALPHA, cfg.slack_weight)
+    tight = tight_qp.solve(rows, u_nom)
+    assert tight_qp.tightened == 1 and tight_qp.certified_loose == 0 and tight.status == "optimal"
+    np.testing.assert_allclose(tight.u, u_ref, atol=1e-5, rtol=0)
+
+
+def test_the_kkt_residual_accepts_the_exact_answer_and_rejects_near_misses() -> None:
+    """kkt_residual at the exact answer (daqp's x, and OSQP's polished dual) is ~1e-15; moving x by 1e-6, or
+    flipping the sign of one active multiplier, or putting a multiplier on an infinite bound, fails it."""
+    rows, u_nom, _ = rows_for(48, 5)
+    n = u_nom.shape[0]
+    A, lo, hi, _ = qp_module._assemble(rows, n, ALPHA, False)
+    q, d = -2.0 * u_nom.reshape(-1), np.full(2 * n, 2.0)
+    solver = osqp.OSQP()
+    solver.setup(sp.diags(d, format="csc"), q, A, lo, hi, **qp_module._SETTINGS)
+    res = solver.solve(raise_error=False)
+    assert res.info.status_polish == 1
+    G, g = dense_rows(rows, n)
+    u_ref, _ = ref.dense_qp(u_nom, G, g, ALPHA)
+    x, y = u_ref.reshape(-1), np.asarray(res.y)
+    assert kkt_residual(x, y, d, q, A, lo, hi) <= 1e-12
+    bumped = x.copy()
+    bumped[0] += 1e-6
+    assert kkt_residual(bumped, y, d, q, A, lo, hi) > 1e-7
+    active = np.flatnonzero(y != 0.0)
+    assert active.size > 0
+    flipped = y.copy()
+    flipped[active[0]] = -flipped[active[0]]
+    assert kkt_residual(x, flipped, d, q, A, lo, hi) > 1e-3
+    on_inf = y.copy()
+    free = np.flatnonzero(np.isinf(hi) & (y == 0.0))[0]
+    on_inf[free] = 1e-3
+    assert kkt_residual(x, on_inf, d, q, A, lo, hi) == math.inf
