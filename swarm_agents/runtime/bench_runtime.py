@@ -116,6 +116,22 @@ def process_breakdown(run_dir: Path) -> dict[str, float]:
     return {k: statistics.median(v) if v else math.nan for k, v in per_step.items()}
 
 
+def cpu_per_robot_round(run_dir: Path) -> float:
+    """Median over steps of the agent processes' CPU per robot-round, in seconds: the growth of every process's
+    ``host_cpu_s`` (its CPU time, all threads; carried by its lowest robot id) from one step to the next, summed
+    over processes, divided by the message rounds all robots used in the later step. NaN without the counter."""
+    ratios: list[float] = []
+    last: dict[int, float] = {}
+    for s in read_steps(run_dir):
+        diags = s["diags"]
+        cur = {rid: float(d["host_cpu_s"]) for rid, d in diags.items() if "host_cpu_s" in d}
+        robot_rounds = sum(step_rounds(d) for d in diags.values())
+        if cur and cur.keys() == last.keys() and robot_rounds > 0:
+            ratios.append(sum(cur[k] - last[k] for k in cur) / robot_rounds)
+        last = cur
+    return statistics.median(ratios) if ratios else math.nan
+
+
 def breakdown(run_dir: Path) -> dict[str, float]:
     """Median over steps of the slowest robot's phase times and message rounds, and of the whole swarm's time
     inside the algorithm (``compute_all``, the sum over robots), from the recording."""
@@ -155,8 +171,8 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
              "",
              "| layout | steps | steps/s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | robot compute / wait ms "
              "| swarm compute ms | robot 0's process: core / receive / send / busy ms | per-round ms "
-             "| raw round ms | ratio | agent process RSS MB peak (private) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| CPU us / robot-round | raw round ms | ratio | agent process RSS MB peak (private) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     raws: dict[int, dict[str, float]] = {}
     for lay in layouts:
         with tempfile.TemporaryDirectory(prefix="swarm-bench-run-") as tmp:
@@ -171,6 +187,7 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
             total_s = time.perf_counter() - t0
             b = breakdown(out)
             pb = process_breakdown(out)
+            cpu_rr = cpu_per_robot_round(out)
         wall = float(summary.get("wall_s") or total_s)
         rate = lay.steps / wall
         raw_ms, ratio = "-", "-"
@@ -187,13 +204,15 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
             f"{b['tree'] * 1e3:.0f} ({b['tree_rounds']:.0f}) | {b['admm'] * 1e3:.0f} ({b['admm_rounds']:.0f}) | "
             f"{b['compute'] * 1e3:.0f} / {b['wait'] * 1e3:.0f} | {b['compute_all'] * 1e3:.0f} | "
             f"{' / '.join(f'{pb[k] * 1e3:.0f}' for k in _PROCESS_KEYS)} | "
-            f"{b['per_round'] * 1e3:.2f} | {raw_ms} | {ratio} | {mem} |")
+            f"{b['per_round'] * 1e3:.2f} | {cpu_rr * 1e6:.0f} | {raw_ms} | {ratio} | {mem} |")
     lines += ["", f"{n} robots. Phase times, rounds and robot compute/wait: the slowest robot of each step (median "
               "over steps); compute is thread CPU time inside the core, wait the rest of the phase (messages or a "
               "CPU); swarm compute: all robots' CPU inside the algorithm per step; robot 0's process: per step, "
               "CPU in the cores, receiving (routing, decoding), sending (building, encoding, publishing), and the "
               "wall time its loop was busy (in memory the one process hosts the sim too); per-round = (beacon + "
-              "tree + ADMM time) / (1 + tree rounds + ADMM rounds); raw round: "
+              "tree + ADMM time) / (1 + tree rounds + ADMM rounds); CPU / robot-round: every agent process's CPU time "
+              "(all threads; in memory the one process, sim included) per step over the message rounds of all "
+              "robots (median over steps); raw round: "
               f"{rounds} rounds of one 200-byte message per node, each node waiting for every neighbour's, over the "
               "same processes and graph (wildcard subscriptions, as the runtime), measured right after the run; "
               "ratio = per-round / raw round. RSS: the largest agent process; peak counts shared pages, private is "

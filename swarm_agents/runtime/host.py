@@ -27,7 +27,8 @@ waiting for messages or for a CPU (``t_wait_s``); plus cumulative counters
 and its split per reason ``host_drop_<reason>`` (one key per reason seen so far), ``host_fault_dropped``, the
 process's memory (``host_peak_rss_mb``, ``host_rss_anon_mb``) and where its loop
 spent its time (``host_busy_s`` wall; thread CPU ``host_decode_cpu_s`` receiving, ``host_encode_cpu_s`` building,
-encoding and publishing, ``host_core_cpu_s`` inside the cores), all cumulative. The CPU clock is read once per
+encoding and publishing, ``host_core_cpu_s`` inside the cores; ``host_cpu_s`` the process's CPU time, every
+thread, Zenoh's included), all cumulative. The CPU clock is read once per
 batch of samples and once per phase of a core's turn (``time.thread_time`` is a system call, ~0.2-10 us).
 They ride in the command's ``diag`` map, so the sim process can account for a swarm spread over processes.
 
@@ -556,7 +557,8 @@ class AgentHost:
             diag.update(host_channel_offered=float(ch.offered), host_rounds_closed=float(ch.rounds_closed))
             diag.update(_memory_mb())
             diag.update(host_busy_s=self.stats.busy_s, host_decode_cpu_s=self.stats.decode_cpu_s,
-                        host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s)
+                        host_encode_cpu_s=self.stats.encode_cpu_s, host_core_cpu_s=self.stats.core_cpu_s,
+                        host_cpu_s=time.process_time())
         return diag
 
 

@@ -1,5 +1,6 @@
 """``swarm bench runtime``'s arithmetic on a real (small, in-memory) run directory, against a second computation
-from the recording with numpy, and the invariant that the host's CPU counters fit inside its busy time."""
+from the recording with numpy, and the invariants that the host's CPU counters fit inside its busy time and its
+loop thread's CPU inside the process's."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import numpy as np
 import pytest
 
 from sim_server.recording import read_steps
-from swarm_agents.runtime.bench_runtime import breakdown, process_breakdown
-from swarm_agents.runtime.run import RunOptions, run_memory
+from swarm_agents.runtime.bench_runtime import breakdown, cpu_per_robot_round, process_breakdown
+from swarm_agents.runtime.run import RunOptions, run_memory, step_rounds
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +51,17 @@ def test_process_breakdown_is_the_median_step_increment_and_fits_in_the_busy_tim
     # CPU of one thread inside the loop's busy intervals can never exceed their wall time (1 ms of clock slack)
     assert (inc[:, :3].sum(axis=1) <= inc[:, 3] + 1e-3).all(), inc
     assert (inc[:, 0] > 0).all()  # the cores did work every step
+
+
+def test_cpu_per_robot_round_is_the_process_cpu_over_every_robots_rounds(run_dir: Path) -> None:
+    steps = [s for s in read_steps(run_dir) if 0 in s["diags"]]
+    cpu = np.array([float(s["diags"][0]["host_cpu_s"]) for s in steps])
+    core = np.array([float(s["diags"][0]["host_core_cpu_s"]) for s in steps])
+    robot_rounds = np.array([sum(step_rounds(d) for d in s["diags"].values()) for s in steps])
+    assert all(len(s["diags"]) == 8 for s in steps)
+    assert [rid for rid, d in steps[0]["diags"].items() if "host_cpu_s" in d] == [0]  # one process, one lead
+    # the process's CPU (every thread) holds the loop thread's time inside the cores (1 ms of clock slack)
+    assert (np.diff(core) <= np.diff(cpu) + 1e-3).all()
+    ref = float(np.median(np.diff(cpu) / robot_rounds[1:]))
+    assert cpu_per_robot_round(run_dir) == pytest.approx(ref, rel=1e-12)
+    assert 1e-6 < ref < 1e-1  # a robot-round costs microseconds to milliseconds, not nothing
