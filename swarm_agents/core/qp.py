@@ -4,7 +4,9 @@
     min sum_i |u_i - u_nom_i|^2   s.t.  pair rows, obstacle rows, 8-gon bound on every u_i
 
 OSQP is set up once per sparsity structure and updated (q, A values, bounds) while the structure repeats,
-warm-started. A solve returns a status; infeasibility is a result, not an exception: the same QP is
+warm-started. It first stops at a loose tolerance; its polished answer is taken only with an exact KKT
+certificate (:func:`kkt_residual`), otherwise it goes on to the tight tolerance (docs/algorithms.md, "The
+per-step problem"). A solve returns a status; infeasibility is a result, not an exception: the same QP is
 re-solved with one slack s_r >= 0 per barrier row at cost ``slack_weight * sum s_r^2``, the control bound
 kept hard. Kept out: which rows exist (:mod:`problem`).
 """

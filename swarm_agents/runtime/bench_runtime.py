@@ -169,10 +169,11 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
                Layout("in-memory bus (1 process)", None, steps)]
     lines = [f"paper48 dec-lct, lockstep, seed 0; radio graph mean degree {degree:.1f}; router topology, clients",
              "",
-             "| layout | steps | steps/s | beacon ms | tree ms (rounds) | ADMM ms (rounds) | robot compute / wait ms "
+             "| layout | steps | steps/s | rounds / step (median / max) | beacon ms | tree ms (rounds) "
+             "| ADMM ms (rounds) | robot compute / wait ms "
              "| swarm compute ms | robot 0's process: core / receive / send / busy ms | per-round ms "
              "| CPU us / robot-round | raw round ms | ratio | agent process RSS MB peak (private) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     raws: dict[int, dict[str, float]] = {}
     for lay in layouts:
         with tempfile.TemporaryDirectory(prefix="swarm-bench-run-") as tmp:
@@ -197,26 +198,29 @@ def bench_runtime(quick: bool = False, steps: int | None = None, rounds: int | N
             raw = raws[lay.per_process]
             raw_ms = f"{raw['round_s'] * 1e3:.2f}"
             ratio = f"{b['per_round'] / raw['round_s']:.1f}x"
+        rps = summary.get("rounds_per_step") or {}
+        rounds_cell = f"{rps.get('median', math.nan):.0f} / {rps.get('max', math.nan):.0f}"
         rss, anon = summary.get("agent_peak_rss_mb"), summary.get("agent_rss_anon_mb")
         mem = "-" if rss is None else f"{rss:.0f} ({anon:.0f})" if anon is not None else f"{rss:.0f}"
         lines.append(
-            f"| {lay.label} | {lay.steps} | {rate:.2f} | {b['beacon'] * 1e3:.0f} | "
+            f"| {lay.label} | {lay.steps} | {rate:.2f} | {rounds_cell} | {b['beacon'] * 1e3:.0f} | "
             f"{b['tree'] * 1e3:.0f} ({b['tree_rounds']:.0f}) | {b['admm'] * 1e3:.0f} ({b['admm_rounds']:.0f}) | "
             f"{b['compute'] * 1e3:.0f} / {b['wait'] * 1e3:.0f} | {b['compute_all'] * 1e3:.0f} | "
             f"{' / '.join(f'{pb[k] * 1e3:.0f}' for k in _PROCESS_KEYS)} | "
             f"{b['per_round'] * 1e3:.2f} | {cpu_rr * 1e6:.0f} | {raw_ms} | {ratio} | {mem} |")
-    lines += ["", f"{n} robots. Phase times, rounds and robot compute/wait: the slowest robot of each step (median "
-              "over steps); compute is thread CPU time inside the core, wait the rest of the phase (messages or a "
-              "CPU); swarm compute: all robots' CPU inside the algorithm per step; robot 0's process: per step, "
-              "CPU in the cores, receiving (routing, decoding), sending (building, encoding, publishing), and the "
-              "wall time its loop was busy (in memory the one process hosts the sim too); per-round = (beacon + "
-              "tree + ADMM time) / (1 + tree rounds + ADMM rounds); CPU / robot-round: every agent process's CPU time "
-              "(all threads; in memory the one process, sim included) per step over the message rounds of all "
-              "robots (median over steps); raw round: "
-              f"{rounds} rounds of one 200-byte message per node, each node waiting for every neighbour's, over the "
-              "same processes and graph (wildcard subscriptions, as the runtime), measured right after the run; "
-              "ratio = per-round / raw round. RSS: the largest agent process; peak counts shared pages, private is "
-              "its own anonymous memory."]
+    lines += ["", " ".join([
+        f"{n} robots. Rounds / step: summary.json's rounds_per_step (per step the most any robot used; median and",
+        "max over steps). Phase times, rounds and robot compute/wait: the slowest robot of each step (median over",
+        "steps); compute is thread CPU time inside the core, wait the rest of the phase (messages or a CPU); swarm",
+        "compute: all robots' CPU inside the algorithm per step; robot 0's process: per step, CPU in the cores,",
+        "receiving (routing, decoding), sending (building, encoding, publishing), and the wall time its loop was",
+        "busy (in memory the one process hosts the sim too); per-round = (beacon + tree + ADMM time) / (1 + tree",
+        "rounds + ADMM rounds); CPU / robot-round: every agent process's CPU time (all threads; in memory the one",
+        "process, sim included) per step over the message rounds of all robots (median over steps); raw round:",
+        f"{rounds} rounds of one 200-byte message per node, each node waiting for every neighbour's, over the same",
+        "processes and graph (wildcard subscriptions, as the runtime), measured right after the run; ratio =",
+        "per-round / raw round. RSS: the largest agent process; peak counts shared pages, private is its own",
+        "anonymous memory."])]
     return "\n".join(lines)
 
 
