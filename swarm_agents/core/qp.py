@@ -39,6 +39,7 @@ _SETTINGS: dict[str, Any] = dict(verbose=False, eps_abs=1e-7, eps_rel=1e-7, eps_
 # leaves residuals of 1e-9 to 1e-3 even where OSQP reports the polish a success (measured, docs/benchmarks.md,
 # "Scale (`swarm bench scale`)").
 _LOOSE_EPS = 1e-3
+_LOOSE_SETTINGS: dict[str, Any] = {**_SETTINGS, "eps_abs": _LOOSE_EPS, "eps_rel": _LOOSE_EPS}
 _KKT_TOL = 1e-9
 
 # The slack QP is badly conditioned (penalty 1e4 against unit cost): a stiffer rho converges ~2x faster.
@@ -148,10 +149,9 @@ class CentralQp:
             self.setups += 1
             return solver.solve(raise_error=False), nb
         key = (n, A.indices.tobytes() + A.indptr.tobytes())
-        loose = {**_SETTINGS, "eps_abs": _LOOSE_EPS, "eps_rel": _LOOSE_EPS}
         if self._solver is None or key != self._structure:
             self._solver = osqp.OSQP()
-            self._solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **loose)
+            self._solver.setup(sp.diags(diag, format="csc"), q, A, lo, hi, **_LOOSE_SETTINGS)
             self._structure = key
             self.setups += 1
         else:
